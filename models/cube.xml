@@ -1,0 +1,216 @@
+<!--
+  CubeRotation: a 16-DoF LEAP-style right hand, palm up, with a free cube resting on its fingers.
+
+  Written for sbnc from the LEAP hand's published kinematic chain (body frames, joint axes, masses
+  and joint ranges in shared/facts). Every shape is a primitive: meshes are not available, and
+  primitives keep MJX's collision pipeline cheap.
+
+  Joints: each hinge turns about its body's local -z axis at the body origin. The published ranges
+  of the curl joints (mcp, pip, dip, cmc, axl, thumb mcp) are the hardware ranges shifted by -0.8 rad,
+  so those joints carry ref=-0.8: qpos = -0.8 is the pose in which the body frames are as tabulated.
+
+  Collisions: only the cube is in collision layer 1 (contype 1); hand geoms have contype 0 and
+  conaffinity 1, so they touch the cube but never each other or the palm. Geoms in class "visual"
+  (group 2) carry the link masses and take part in no contact.
+-->
+<mujoco model="sbnc_cube_rotation">
+  <compiler angle="radian" autolimits="true"/>
+
+  <option timestep="0.01" integrator="implicitfast" impratio="0.1" iterations="4" ls_iterations="10">
+    <flag eulerdamp="disable"/>
+  </option>
+
+  <visual>
+    <global azimuth="180" elevation="-30"/>
+  </visual>
+  <statistic center="0.09 -0.02 0.05" extent="0.3"/>
+
+  <default>
+    <joint damping="0.05" armature="0.001"/>
+    <position kp="0.2" kv="0.01" forcerange="-1 1"/>
+    <geom contype="0" conaffinity="0" friction="0.5 0.02 0.0002"/>
+    <site group="4"/>
+
+    <!-- Link bodies: mass carriers, no contact. -->
+    <default class="visual">
+      <geom type="box" group="2" rgba="0.2 0.2 0.2 1"/>
+    </default>
+    <!-- Contact shapes on the hand: massless, touch only the cube. -->
+    <default class="collision">
+      <geom type="capsule" conaffinity="1" density="0" group="3" rgba="0.6 0.6 0.65 0.5"/>
+      <default class="pad">
+        <geom friction="0.8 0.02 0.0002" rgba="0.9 0.9 0.9 1"/>
+      </default>
+    </default>
+
+    <!-- Joint classes: range, zero offset and the matching servo range. -->
+    <default class="mcp">
+      <joint axis="0 0 -1" range="-1.114 1.43" ref="-0.8"/>
+      <position ctrlrange="-1.114 1.43"/>
+    </default>
+    <default class="rot">
+      <joint axis="0 0 -1" range="-1.047 1.047"/>
+      <position ctrlrange="-1.047 1.047"/>
+    </default>
+    <default class="pip">
+      <joint axis="0 0 -1" range="-1.306 1.085" ref="-0.8"/>
+      <position ctrlrange="-1.306 1.085"/>
+    </default>
+    <default class="dip">
+      <joint axis="0 0 -1" range="-1.166 1.242" ref="-0.8"/>
+      <position ctrlrange="-1.166 1.242"/>
+    </default>
+    <default class="th_cmc">
+      <joint axis="0 0 -1" range="-1.149 1.294" ref="-0.8"/>
+      <position ctrlrange="-1.149 1.294"/>
+    </default>
+    <default class="th_axl">
+      <joint axis="0 0 -1" range="-1.149 1.294" ref="-0.8"/>
+      <position ctrlrange="-1.149 1.294"/>
+    </default>
+    <default class="th_mcp">
+      <joint axis="0 0 -1" range="-1.27 1.643" ref="-0.8"/>
+      <position ctrlrange="-1.27 1.643"/>
+    </default>
+    <default class="th_ipl">
+      <joint axis="0 0 -1" range="-1.34 1.88"/>
+      <position ctrlrange="-1.34 1.88"/>
+    </default>
+  </default>
+
+  <worldbody>
+    <light pos="0.1 0 0.6" dir="0 0 -1"/>
+
+    <body name="mount">
+      <geom class="visual" size="0.01 0.03 0.005" pos="0.04 0.02 0.005" mass="0.003"/>
+      <site name="grasp" pos="0.11 0 0.03" size="0.005"/>
+
+      <body name="palm" pos="0.124 -0.0305 -0.0604" quat="0 0.985 0 -0.1724">
+        <geom class="visual" size="0.05 0.068 0.02" pos="-0.05 -0.037 -0.012" mass="0.237"/>
+        <!-- The palm only catches a dropped cube; box-box is the costliest pair in MJX, so one box. -->
+        <geom name="palm" class="collision" type="box" size="0.05 0.068 0.02" pos="-0.05 -0.037 -0.012"/>
+
+        <!-- Index finger. -->
+        <body name="if_bs" pos="-0.007 0.023 -0.0187" quat="0.5 0.5 0.5 -0.5">
+          <joint name="if_mcp" class="mcp"/>
+          <geom class="visual" size="0.012 0.022 0.012" pos="-0.014 0.024 0.0147" mass="0.044"/>
+          <geom name="if_bs" class="collision" size="0.011" fromto="0 0.008 0.0147 -0.012 0.036 0.0147"/>
+          <body name="if_px" pos="-0.0122 0.0381 0.0145" quat="0.5 -0.5 -0.5 0.5">
+            <joint name="if_rot" class="rot"/>
+            <geom class="visual" size="0.015 0.012 0.01" pos="0.0075 0 -0.011" mass="0.032"/>
+            <body name="if_md" pos="0.015 0.0143 -0.013" quat="0.5 0.5 -0.5 0.5">
+              <joint name="if_pip" class="pip"/>
+              <geom class="visual" size="0.011 0.02 0.012" pos="0.003 -0.022 0.015" mass="0.037"/>
+              <geom name="if_md" class="collision" size="0.011" fromto="0 -0.006 0.015 0 -0.034 0.015"/>
+              <body name="if_ds" pos="0 -0.0361 0.0002">
+                <joint name="if_dip" class="dip"/>
+                <geom class="visual" size="0.01 0.014 0.011" pos="0 -0.016 0.015" mass="0.016"/>
+                <geom name="if_tip" class="pad" size="0.011" fromto="0 -0.006 0.015 0 -0.039 0.015"/>
+                <site name="if_tip" pos="0 -0.05 0.015" size="0.003"/>
+              </body>
+            </body>
+          </body>
+        </body>
+
+        <!-- Middle finger. -->
+        <body name="mf_bs" pos="-0.0071 -0.0224 -0.0187" quat="0.5 0.5 0.5 -0.5">
+          <joint name="mf_mcp" class="mcp"/>
+          <geom class="visual" size="0.012 0.022 0.012" pos="-0.014 0.024 0.0147" mass="0.044"/>
+          <geom name="mf_bs" class="collision" size="0.011" fromto="0 0.008 0.0147 -0.012 0.036 0.0147"/>
+          <body name="mf_px" pos="-0.0122 0.0381 0.0145" quat="0.5 -0.5 -0.5 0.5">
+            <joint name="mf_rot" class="rot"/>
+            <geom class="visual" size="0.015 0.012 0.01" pos="0.0075 0 -0.011" mass="0.032"/>
+            <body name="mf_md" pos="0.015 0.0143 -0.013" quat="0.5 0.5 -0.5 0.5">
+              <joint name="mf_pip" class="pip"/>
+              <geom class="visual" size="0.011 0.02 0.012" pos="0.003 -0.022 0.015" mass="0.037"/>
+              <geom name="mf_md" class="collision" size="0.011" fromto="0 -0.006 0.015 0 -0.034 0.015"/>
+              <body name="mf_ds" pos="0 -0.0361 0.0002">
+                <joint name="mf_dip" class="dip"/>
+                <geom class="visual" size="0.01 0.014 0.011" pos="0 -0.016 0.015" mass="0.016"/>
+                <geom name="mf_tip" class="pad" size="0.011" fromto="0 -0.006 0.015 0 -0.039 0.015"/>
+                <site name="mf_tip" pos="0 -0.05 0.015" size="0.003"/>
+              </body>
+            </body>
+          </body>
+        </body>
+
+        <!-- Ring finger. -->
+        <body name="rf_bs" pos="-0.0071 -0.0678 -0.0187" quat="0.5 0.5 0.5 -0.5">
+          <joint name="rf_mcp" class="mcp"/>
+          <geom class="visual" size="0.012 0.022 0.012" pos="-0.014 0.024 0.0147" mass="0.044"/>
+          <geom name="rf_bs" class="collision" size="0.011" fromto="0 0.008 0.0147 -0.012 0.036 0.0147"/>
+          <body name="rf_px" pos="-0.0122 0.0381 0.0145" quat="0.5 -0.5 -0.5 0.5">
+            <joint name="rf_rot" class="rot"/>
+            <geom class="visual" size="0.015 0.012 0.01" pos="0.0075 0 -0.011" mass="0.032"/>
+            <body name="rf_md" pos="0.015 0.0143 -0.013" quat="0.5 0.5 -0.5 0.5">
+              <joint name="rf_pip" class="pip"/>
+              <geom class="visual" size="0.011 0.02 0.012" pos="0.003 -0.022 0.015" mass="0.037"/>
+              <geom name="rf_md" class="collision" size="0.011" fromto="0 -0.006 0.015 0 -0.034 0.015"/>
+              <body name="rf_ds" pos="0 -0.0361 0.0002">
+                <joint name="rf_dip" class="dip"/>
+                <geom class="visual" size="0.01 0.014 0.011" pos="0 -0.016 0.015" mass="0.016"/>
+                <geom name="rf_tip" class="pad" size="0.011" fromto="0 -0.006 0.015 0 -0.039 0.015"/>
+                <site name="rf_tip" pos="0 -0.05 0.015" size="0.003"/>
+              </body>
+            </body>
+          </body>
+        </body>
+
+        <!-- Thumb. -->
+        <body name="th_mp" pos="-0.0693 -0.0012 -0.0216" quat="0.7071 0 0.7071 0">
+          <joint name="th_cmc" class="th_cmc"/>
+          <geom class="visual" size="0.015 0.012 0.01" pos="-0.0075 0 -0.011" mass="0.032"/>
+          <body name="th_bs" pos="0 0.0143 -0.013" quat="0.5 0.5 -0.5 0.5">
+            <joint name="th_axl" class="th_axl"/>
+            <geom class="visual" size="0.009 0.015 0.006" pos="0 0 -0.008" mass="0.003"/>
+            <body name="th_px" pos="0 0.0145 -0.017" quat="0.7071 -0.7071 0 0">
+              <joint name="th_mcp" class="th_mcp"/>
+              <geom class="visual" size="0.01 0.02 0.012" pos="0 0.015 -0.014" mass="0.038"/>
+              <geom name="th_px" class="collision" size="0.011" fromto="0 0.006 -0.014 0 0.036 -0.014"/>
+              <body name="th_ds" pos="0 0.0466 0.0002" quat="0 0 0 1">
+                <joint name="th_ipl" class="th_ipl"/>
+                <geom class="visual" size="0.01 0.02 0.012" pos="0 -0.015 -0.015" mass="0.049"/>
+                <geom name="th_tip" class="pad" size="0.011" fromto="0 -0.006 -0.015 0 -0.049 -0.015"/>
+                <site name="th_tip" pos="0 -0.06 -0.015" size="0.003"/>
+              </body>
+            </body>
+          </body>
+        </body>
+      </body>
+    </body>
+
+    <body name="cube" pos="0.11 0 0.1">
+      <freejoint name="cube"/>
+      <geom name="cube" type="box" size="0.035 0.035 0.035" mass="0.108" contype="1"
+        friction="0.5 0.02 0.0002" rgba="0.85 0.45 0.1 1"/>
+      <!-- Face markers make the cube's orientation visible; they take part in no contact. -->
+      <geom type="box" size="0.02 0.02 0.001" pos="0 0 0.035" rgba="0.1 0.4 0.9 1" mass="0"/>
+      <geom type="box" size="0.02 0.001 0.02" pos="0 0.035 0" rgba="0.1 0.8 0.2 1" mass="0"/>
+      <geom type="box" size="0.001 0.02 0.02" pos="0.035 0 0" rgba="0.9 0.1 0.1 1" mass="0"/>
+    </body>
+  </worldbody>
+
+  <actuator>
+    <position name="if_mcp" joint="if_mcp" class="mcp"/>
+    <position name="if_rot" joint="if_rot" class="rot"/>
+    <position name="if_pip" joint="if_pip" class="pip"/>
+    <position name="if_dip" joint="if_dip" class="dip"/>
+    <position name="mf_mcp" joint="mf_mcp" class="mcp"/>
+    <position name="mf_rot" joint="mf_rot" class="rot"/>
+    <position name="mf_pip" joint="mf_pip" class="pip"/>
+    <position name="mf_dip" joint="mf_dip" class="dip"/>
+    <position name="rf_mcp" joint="rf_mcp" class="mcp"/>
+    <position name="rf_rot" joint="rf_rot" class="rot"/>
+    <position name="rf_pip" joint="rf_pip" class="pip"/>
+    <position name="rf_dip" joint="rf_dip" class="dip"/>
+    <position name="th_cmc" joint="th_cmc" class="th_cmc"/>
+    <position name="th_axl" joint="th_axl" class="th_axl"/>
+    <position name="th_mcp" joint="th_mcp" class="th_mcp"/>
+    <position name="th_ipl" joint="th_ipl" class="th_ipl"/>
+  </actuator>
+
+  <sensor>
+    <framepos name="cube_pos" objtype="body" objname="cube" reftype="site" refname="grasp"/>
+    <framequat name="cube_quat" objtype="body" objname="cube"/>
+  </sensor>
+</mujoco>

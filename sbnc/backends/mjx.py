@@ -1,0 +1,43 @@
+"""MuJoCo MJX rollouts: a ``lax.scan`` over ``mjx.step``, vmapped over sequences."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import jax
+from mujoco import mjx
+
+from sbnc.tasks.base import ModelParams, SimState, Task, Trajectory
+
+
+@dataclass(frozen=True)
+class MJXBackend:
+    """Roll out open-loop control sequences with MJX (jit-, vmap- and GPU-friendly)."""
+
+    name: str = "mjx"
+
+    def rollout(
+        self, task: Task, params: ModelParams, s0: SimState, controls: jax.Array
+    ) -> Trajectory:
+        """Simulate a batch of control sequences from one initial state.
+
+        Args:
+            task: the task whose model is simulated.
+            params: model fields that replace the task's nominal values (f_real).
+            s0: the initial state, shared by every sequence.
+            controls: per-step controls, shape (B, H, nu).
+
+        Returns:
+            The state after every step, shape (B, H, ...).
+        """
+        model = task.mjx_model.replace(**params)
+        data0 = mjx.make_data(model).replace(qpos=s0.qpos, qvel=s0.qvel)
+
+        def one(ctrl_seq: jax.Array) -> Trajectory:
+            def body(data: mjx.Data, u: jax.Array) -> tuple[mjx.Data, Trajectory]:
+                data = mjx.step(model, data.replace(ctrl=u))
+                return data, Trajectory(data.qpos, data.qvel, data.sensordata, u)
+
+            return jax.lax.scan(body, data0, ctrl_seq)[1]
+
+        return jax.vmap(one)(controls)

@@ -1,0 +1,45 @@
+"""Per-task tuned planner settings: the one table every command reads.
+
+Each entry says where it came from. Samples N are shared by all planners of a task so
+they are compared at equal samples, horizon and iterations; ``noise_level`` is each
+planner's own noise parameter (sigma, sigma0, MBD's first sigma, SBNC's theta0).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+# N per task (equal for every planner of the task).
+TASK_SAMPLES: dict[str, int] = {
+    "crane": 128,  # published crane PS uses 8 x 32 randomised rollouts; 128 nominal ones here
+    "cube": 128,  # published cube MPPI N = 128
+    "pendulum": 64,  # test task: small and fast
+    "point_mass": 64,  # test task: small and fast
+}
+
+# (task, planner) -> constructor overrides, with the source of each.
+TUNED: dict[tuple[str, str], dict[str, Any]] = {
+    # Cube: published MPPI sigma = 0.2, lambda = 0.001; PS sigma = 0.2.
+    ("cube", "mppi"): {"noise_level": 0.2, "temperature": 0.001},
+    ("cube", "ps"): {"noise_level": 0.2},
+    # DIAL: published beta1 = beta2 = 1 (legged MPC); sigma0 and lambda as cube MPPI.
+    ("cube", "dial"): {"noise_level": 0.2, "temperature": 0.001, "beta1": 1.0, "beta2": 1.0},
+    # MBD: published schedule (beta 1e-4 .. 1e-2) and tau = 0.1; first sigma as cube MPPI.
+    ("cube", "mbd"): {"noise_level": 0.2, "temperature": 0.1},
+    # Crane: published PS sigma = 0.05; MPPI/DIAL reuse it, lambda set to the scale of
+    # the crane's cost differences between samples (~0.1, chosen here).
+    ("crane", "ps"): {"noise_level": 0.05},
+    ("crane", "mppi"): {"noise_level": 0.05, "temperature": 0.1},
+    ("crane", "dial"): {"noise_level": 0.05, "temperature": 0.1, "beta1": 1.0, "beta2": 1.0},
+    ("crane", "mbd"): {"noise_level": 0.05, "temperature": 0.1},
+    # Test tasks: chosen here, the paper's nominal theta0 = 0.3 and lambda = 0.1.
+    ("pendulum", "mppi"): {"noise_level": 0.3, "temperature": 0.1},
+    ("point_mass", "mppi"): {"noise_level": 0.3, "temperature": 0.1},
+}
+
+
+def tuned_settings(task: str, planner: str) -> dict[str, Any]:
+    """The constructor arguments of ``planner`` tuned for ``task`` (N included)."""
+    settings: dict[str, Any] = {"num_samples": TASK_SAMPLES.get(task, 128)}
+    settings.update(TUNED.get((task, planner), {}))
+    return settings

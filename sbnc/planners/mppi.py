@@ -1,0 +1,32 @@
+"""MPPI: the SBPC step of eq. (2)-(3) with a constant noise level."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import jax
+
+from sbnc.noise import noise_std
+from sbnc.planners.base import Planner, PlannerState, record, sbpc_update
+
+
+@dataclass(frozen=True)
+class MPPI(Planner):
+    """Model-predictive path integral control (Williams et al.; Vlahov et al.).
+
+    y_i ~ N(0, sigma^2 I), w = softmax(-(J - min J) / lambda), x <- sum_i w_i (x + y_i).
+    ``noise_level`` is sigma; it is eq. (5) with theta = sigma and psi = 0.
+
+    Attributes:
+        temperature: lambda, in units of cost.
+    """
+
+    temperature: float = 0.1
+
+    name = "mppi"
+
+    def step(self, state: PlannerState) -> PlannerState:
+        key, sub = jax.random.split(state.key)
+        std = noise_std(self.noise_level, 0.0, state.task.num_knots)[:, None]
+        x, candidates, costs = sbpc_update(state, std, sub, self.num_samples, self.temperature)
+        return record(state, x, candidates, costs, key)

@@ -1,0 +1,194 @@
+"""The task interface: a MuJoCo model, its costs, its horizon and its randomisation.
+
+A task never touches ``mjx.Data``: costs are pure functions of the arrays a rollout
+returns (``qpos``, ``qvel``, ``sensordata``, ``ctrl``), so any rollout backend that
+returns those arrays (MJX, MuJoCo's C engine) can drive any planner.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from mujoco import mjx
+
+Array = jax.Array
+ModelParams = dict[str, Array]
+"""Values of named ``mjModel`` fields (``"dof_damping"``, ``"body_mass"``, ...).
+
+A domain-randomised model f_real is the nominal model with these fields replaced; the
+same dictionary works for every backend (``mjx.Model.replace`` on MJX, attribute
+assignment on a ``mujoco.MjModel`` copy for the C engine).
+"""
+
+MODELS_DIR = Path(__file__).resolve().parents[2] / "models"
+
+
+class SimState(NamedTuple):
+    """A simulator state: generalised positions and velocities."""
+
+    qpos: Array
+    qvel: Array
+
+
+class Trajectory(NamedTuple):
+    """Arrays recorded after every simulation step of a rollout.
+
+    Shapes are ``(H, nq)``, ``(H, nv)``, ``(H, nsensordata)`` and ``(H, nu)`` for one
+    rollout of H steps; batched rollouts add leading batch axes. ``qpos`` and ``qvel``
+    are the states after each step; ``sensordata`` follows MuJoCo's convention of being
+    evaluated at the start of each step (before integration), on every backend.
+    """
+
+    qpos: Array
+    qvel: Array
+    sensordata: Array
+    ctrl: Array
+
+
+class Task:
+    """Base class of planning tasks.
+
+    Subclasses load an MJCF model and define ``running_cost``, ``terminal_cost``,
+    ``sample_initial_state`` and, where they randomise, ``randomize_params``.
+    A plan is ``num_knots`` control knots, each held for ``steps_per_knot``
+    simulation steps (zero-order hold).
+
+    Tasks are compared and hashed by identity, so one task object can be a static
+    argument of jitted functions.
+    """
+
+    name: str = "task"
+    randomized_fields: tuple[str, ...] = ()
+    """The ``mjModel`` fields that ``randomize_params`` changes."""
+
+    def __init__(self, mj_model: mujoco.MjModel, num_knots: int, steps_per_knot: int) -> None:
+        if num_knots < 1 or steps_per_knot < 1:
+            raise ValueError("num_knots and steps_per_knot must be positive")
+        self.mj_model = mj_model
+        self.mjx_model = mjx.put_model(mj_model)
+        self.num_knots = num_knots
+        self.steps_per_knot = steps_per_knot
+        ctrlrange = np.array(mj_model.actuator_ctrlrange, dtype=np.float32)
+        limited = np.array(mj_model.actuator_ctrllimited, dtype=bool)
+        self.u_min = jnp.asarray(np.where(limited, ctrlrange[:, 0], -np.inf), jnp.float32)
+        self.u_max = jnp.asarray(np.where(limited, ctrlrange[:, 1], np.inf), jnp.float32)
+
+    @staticmethod
+    def load_model(filename: str) -> mujoco.MjModel:
+        """Compile an MJCF file from the repository's ``models/`` folder."""
+        return mujoco.MjModel.from_xml_path(str(MODELS_DIR / filename))
+
+    # Sizes -----------------------------------------------------------------
+
+    @property
+    def nu(self) -> int:
+        """Number of controls m."""
+        return int(self.mj_model.nu)
+
+    @property
+    def dt(self) -> float:
+        """Simulation time step (s)."""
+        return float(self.mj_model.opt.timestep)
+
+    @property
+    def horizon_steps(self) -> int:
+        """Simulation steps in one plan (K knots x steps per knot)."""
+        return self.num_knots * self.steps_per_knot
+
+    @property
+    def state_dim(self) -> int:
+        """Length of the flat state vector the learned prior reads."""
+        return int(self.mj_model.nq + self.mj_model.nv)
+
+    # Costs -----------------------------------------------------------------
+
+    def running_cost(self, qpos: Array, qvel: Array, sensordata: Array, ctrl: Array) -> Array:
+        """Stage cost c(s, u) of one simulation step."""
+        raise NotImplementedError
+
+    def terminal_cost(self, qpos: Array, qvel: Array, sensordata: Array) -> Array:
+        """Terminal cost d(s) of the last state."""
+        raise NotImplementedError
+
+    def trajectory_cost(self, traj: Trajectory) -> Array:
+        """Cost-to-go J(s0, x) = dt * sum_k c(s_k, u_k) + d(s_H) of one rollout.
+
+        The running cost is weighted by the time step so that J does not depend on
+        how finely the horizon is simulated.
+        """
+        running = jax.vmap(self.running_cost)(traj.qpos, traj.qvel, traj.sensordata, traj.ctrl)
+        terminal = self.terminal_cost(traj.qpos[-1], traj.qvel[-1], traj.sensordata[-1])
+        return self.dt * jnp.sum(running) + terminal
+
+    # Controls --------------------------------------------------------------
+
+    def clip_controls(self, x: Array) -> Array:
+        """Clip control knots (..., K, m) to the actuator bounds."""
+        return jnp.clip(x, self.u_min, self.u_max)
+
+    def knots_to_controls(self, x: Array) -> Array:
+        """Zero-order hold: knots (..., K, m) to per-step controls (..., H, m)."""
+        return jnp.repeat(x, self.steps_per_knot, axis=-2)
+
+    def nominal_controls(self) -> Array:
+        """The plan used when no warm start is given: zeros, clipped to the bounds."""
+        return self.clip_controls(jnp.zeros((self.num_knots, self.nu), jnp.float32))
+
+    # States ----------------------------------------------------------------
+
+    def initial_state(self) -> SimState:
+        """The nominal initial state (the model's first keyframe, else ``qpos0``)."""
+        if self.mj_model.nkey > 0:
+            qpos = self.mj_model.key_qpos[0]
+            qvel = self.mj_model.key_qvel[0]
+        else:
+            qpos = self.mj_model.qpos0
+            qvel = np.zeros(self.mj_model.nv)
+        return SimState(jnp.asarray(qpos, jnp.float32), jnp.asarray(qvel, jnp.float32))
+
+    def sample_initial_state(self, key: Array) -> SimState:
+        """Draw s0 from the task's initial-state distribution rho."""
+        raise NotImplementedError
+
+    def sample_initial_states(self, key: Array, num: int) -> SimState:
+        """Draw ``num`` initial states from rho (batched on the leading axis)."""
+        return jax.vmap(self.sample_initial_state)(jax.random.split(key, num))
+
+    def state_vector(self, state: SimState) -> Array:
+        """Flat state vector [qpos, qvel] (what the learned prior reads)."""
+        return jnp.concatenate([state.qpos, state.qvel], axis=-1)
+
+    def state_from_vector(self, vec: Array) -> SimState:
+        """Inverse of ``state_vector``."""
+        nq = self.mj_model.nq
+        return SimState(vec[..., :nq], vec[..., nq:])
+
+    # Domain randomisation --------------------------------------------------
+
+    def nominal_params(self) -> ModelParams:
+        """The nominal values of ``randomized_fields`` (f_sim)."""
+        return {
+            name: jnp.asarray(getattr(self.mj_model, name), jnp.float32)
+            for name in self.randomized_fields
+        }
+
+    def randomize_params(self, key: Array) -> ModelParams:
+        """Draw one randomised parameter set (f_real); the nominal task has none."""
+        del key
+        return self.nominal_params()
+
+    def state_noise(self, key: Array, state: SimState) -> SimState:
+        """Perturb a state estimate; the default adds no noise."""
+        del key
+        return state
+
+    def __repr__(self) -> str:
+        return (
+            f"{type(self).__name__}(knots={self.num_knots}, steps_per_knot={self.steps_per_knot}, "
+            f"nq={self.mj_model.nq}, nv={self.mj_model.nv}, nu={self.nu})"
+        )
