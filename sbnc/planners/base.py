@@ -17,6 +17,7 @@ from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
+from tqdm.auto import tqdm
 
 from sbnc.backends import MJXBackend
 from sbnc.tasks.base import ModelParams, SimState, Task
@@ -248,6 +249,19 @@ class Planner:
         )
         return dataclasses.replace(state, extra=self.init_extra(state))
 
+    def with_budget(self, iterations: int) -> Planner:
+        """This planner configured for a run of ``iterations`` SBPC steps.
+
+        Planners whose state is sized by the budget (the SBNC tree) override this;
+        :meth:`plan` and the command line call it before planning.
+        """
+        del iterations
+        return self
+
+    def config_dict(self) -> dict[str, Any]:
+        """The configuration as plain Python values (for result files)."""
+        return {"planner": self.name, **dataclasses.asdict(self)}
+
     def init_extra(self, state: PlannerState) -> Any:
         """Planner-specific state for ``PlannerState.extra``; none by default."""
         del state
@@ -294,7 +308,8 @@ class Planner:
             )
         keys = jax.random.split(jax.random.PRNGKey(0) if key is None else key, batch)
         backend = MJXBackend() if backend is None else backend
-        return _plan_batch(self, task, backend, iterations, s0_batch, x0_batch, keys, params_batch)
+        return _plan_batch(self.with_budget(iterations), task, backend, iterations, s0_batch,
+                           x0_batch, keys, params_batch)
 
     def mpc(
         self,
@@ -307,6 +322,7 @@ class Planner:
         params: ModelParams | None = None,
         real_params: ModelParams | None = None,
         backend: Any = None,
+        progress: bool = False,
     ) -> MPCResult:
         """Closed-loop MPC: plan, apply the first knot on the real model, shift, replan.
 
@@ -320,6 +336,7 @@ class Planner:
             params: the planner's model (f_sim or identified f_real); default nominal.
             real_params: the executed model; default ``params``.
             backend: rollout backend; default MJX.
+            progress: show a progress bar over control steps.
         """
         if not (isinstance(steps, int) and steps >= 1 and isinstance(iterations, int)
                 and iterations >= 1):
@@ -328,9 +345,27 @@ class Planner:
         x0 = task.nominal_controls() if x0 is None else x0
         params = task.nominal_params() if params is None else params
         real_params = params if real_params is None else real_params
-        key = jax.random.PRNGKey(0) if key is None else key
         backend = MJXBackend() if backend is None else backend
-        return _mpc(self, task, backend, steps, iterations, s0, x0, key, params, real_params)
+        keys = jax.random.split(jax.random.PRNGKey(0) if key is None else key, steps)
+        carry = (s0, x0, jnp.zeros((), jnp.int32))
+        outs = []
+        # A Python loop over one jitted control step: each replan is a full jitted
+        # plan, so the loop costs nothing measurable and gives a progress bar.
+        for i in tqdm(range(steps), desc=f"mpc {self.name}", disable=not progress, leave=False):
+            carry, out = _mpc_step(self, task, backend, iterations, params, real_params, carry,
+                                   keys[i])
+            outs.append(out)
+        s_last, _, spent = carry
+        states, controls, stages, plan_costs, sens = jax.tree.map(lambda *a: jnp.stack(a), *outs)
+        stage_total = jnp.sum(stages)
+        return MPCResult(
+            states=jnp.concatenate([task.state_vector(s0)[None], states], axis=0),
+            controls=controls,
+            stage_costs=stages,
+            episode_cost=stage_total + task.terminal_cost(s_last.qpos, s_last.qvel, sens[-1]),
+            plan_costs=plan_costs,
+            dynamics_evaluations=spent,
+        )
 
 
 @partial(jax.jit, static_argnums=(0, 1, 2, 3))
@@ -356,34 +391,37 @@ def _plan_batch(planner, task, backend, iterations, s0, x0, keys, params) -> Pla
     )
 
 
-@partial(jax.jit, static_argnums=(0, 1, 2, 3, 4))
-def _mpc(planner, task, backend, steps, iterations, s0, x0, key, params, real_params) -> MPCResult:
-    def control_step(carry, key):
-        s, x, spent = carry
-        state = planner.init(task, x, key, s0=s, params=params, backend=backend)
-        state = jax.lax.fori_loop(0, iterations, lambda _, st: planner.step(st), state)
-        u = state.best_x[0]
-        ctrl = jnp.broadcast_to(u, (1, task.steps_per_knot, task.nu))
-        traj = backend.rollout(task, real_params, s, ctrl)
-        stage = task.dt * jnp.sum(
-            jax.vmap(task.running_cost)(traj.qpos[0], traj.qvel[0], traj.sensordata[0],
-                                        traj.ctrl[0])
-        )
-        s_next = SimState(traj.qpos[0, -1], traj.qvel[0, -1])
-        # Warm-start the next replan with the plan shifted by one knot.
-        x_next = jnp.concatenate([state.best_x[1:], state.best_x[-1:]], axis=0)
-        out = (task.state_vector(s_next), u, stage, state.best_cost, traj.sensordata[0, -1])
-        return (s_next, x_next, spent + state.evaluations), out
+def mpc_control_step(planner, task, backend, iterations, params, real_params, carry, key):
+    """One MPC control step: replan from the current state, apply the first knot.
 
-    (s_last, _, spent), (states, controls, stages, plan_costs, sens) = jax.lax.scan(
-        control_step, (s0, x0, jnp.zeros((), jnp.int32)), jax.random.split(key, steps)
+    Args:
+        planner, task, backend: as in :meth:`Planner.mpc`.
+        iterations: SBPC iterations of this replan.
+        params: the planner's model parameters.
+        real_params: the executed model's parameters.
+        carry: ``(state, warm_start, evaluations_so_far)``.
+        key: PRNG key of this replan.
+
+    Returns:
+        The next carry and ``(state_vector, applied_knot, stage_cost, plan_cost,
+        last_sensordata)`` of this step.
+    """
+    s, x, spent = carry
+    state = planner.init(task, x, key, s0=s, params=params, backend=backend)
+    state = jax.lax.fori_loop(0, iterations, lambda _, st: planner.step(st), state)
+    u = state.best_x[0]
+    traj = backend.rollout(
+        task, real_params, s, jnp.broadcast_to(u, (1, task.steps_per_knot, task.nu))
     )
-    terminal = task.terminal_cost(s_last.qpos, s_last.qvel, sens[-1])
-    return MPCResult(
-        states=jnp.concatenate([task.state_vector(s0)[None], states], axis=0),
-        controls=controls,
-        stage_costs=stages,
-        episode_cost=jnp.sum(stages) + terminal,
-        plan_costs=plan_costs,
-        dynamics_evaluations=spent,
+    traj = jax.tree.map(lambda a: a[0], traj)
+    stage = task.dt * jnp.sum(
+        jax.vmap(task.running_cost)(traj.qpos, traj.qvel, traj.sensordata, traj.ctrl)
     )
+    s_next = SimState(traj.qpos[-1], traj.qvel[-1])
+    # Warm-start the next replan with the plan shifted by one knot.
+    x_next = jnp.concatenate([state.best_x[1:], state.best_x[-1:]], axis=0)
+    out = (task.state_vector(s_next), u, stage, state.best_cost, traj.sensordata[-1])
+    return (s_next, x_next, spent + state.evaluations), out
+
+
+_mpc_step = jax.jit(mpc_control_step, static_argnums=(0, 1, 2, 3))

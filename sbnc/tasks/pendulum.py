@@ -39,7 +39,9 @@ class Pendulum(Task):
     def randomize_params(self, key: jax.Array):
         k1, k2 = jax.random.split(key)
         nominal = self.nominal_params()
+        damping = jax.random.uniform(k1, (), minval=0.5, maxval=2.0)
+        mass = jax.random.uniform(k2, (), minval=0.8, maxval=1.2)
         return {
-            "dof_damping": nominal["dof_damping"] * jax.random.uniform(k1, (), minval=0.5, maxval=2),
-            "body_mass": nominal["body_mass"] * jax.random.uniform(k2, (), minval=0.8, maxval=1.2),
+            "dof_damping": nominal["dof_damping"] * damping,
+            "body_mass": nominal["body_mass"] * mass,
         }

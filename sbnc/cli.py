@@ -1,0 +1,229 @@
+"""The ``sbnc`` command line: ``sbnc plan`` and the experiment subcommands."""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import io
+import json
+import math
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+# MJX prints a notice when its optional Warp backend is missing; it is not ours to show.
+with contextlib.redirect_stdout(io.StringIO()):
+    import mujoco.mjx  # noqa: F401
+
+from sbnc.planners import PLANNER_NAMES
+from sbnc.tasks import TASK_NAMES
+
+
+class OneLineErrorParser(argparse.ArgumentParser):
+    """An ArgumentParser whose errors are one line on stderr (exit code 2), no usage dump."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
+
+
+def positive_float(text: str) -> float:
+    """argparse type: a finite float > 0 (rejects NaN and inf)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text}")
+    return value
+
+
+def positive_int(text: str) -> int:
+    """argparse type: an integer >= 1."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 1, got {text}")
+    return value
+
+
+def configure_jax() -> None:
+    """Process-wide JAX settings for command-line runs (never done at import).
+
+    A persistent compilation cache makes a second run of the same command skip the
+    XLA compile, which dominates short CPU runs.
+    """
+    import jax
+
+    cache = Path.home() / ".cache" / "sbnc" / "jax"
+    jax.config.update("jax_compilation_cache_dir", str(cache))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+
+
+def device_description() -> str:
+    """The JAX device the run used, e.g. ``cpu (2 cores)`` or ``NVIDIA H100 80GB HBM3``."""
+    import os
+
+    import jax
+
+    dev = jax.devices()[0]
+    if dev.platform == "cpu":
+        return f"cpu ({os.cpu_count()} cores)"
+    return str(getattr(dev, "device_kind", dev.platform))
+
+
+def write_json(path: str | Path, payload: dict[str, Any]) -> None:
+    """Write ``payload`` as indented JSON, creating parent folders."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(payload, indent=2) + "\n")
+
+
+# ---------------------------------------------------------------------------
+# sbnc plan
+# ---------------------------------------------------------------------------
+
+
+def add_plan_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "plan",
+        help="plan from one initial state with one planner",
+        description="Plan from the task's nominal initial state (planning mode, the paper's "
+        "setting) or run closed-loop MPC, and report the cost-to-go after every iteration.",
+    )
+    p.add_argument("--task", default="crane", choices=TASK_NAMES, help="task name")
+    p.add_argument("--planner", default="mppi", choices=PLANNER_NAMES, help="planner name")
+    p.add_argument("--iterations", type=positive_int, default=100,
+                   help="SBPC iterations (planning) or per replan (MPC); default 100")
+    p.add_argument("--theta0", type=positive_float, default=None,
+                   help="initial noise level (the planner's tuned value if omitted)")
+    p.add_argument("--samples", type=positive_int, default=None,
+                   help="samples N per iteration (the task's tuned value if omitted)")
+    p.add_argument("--seed", type=int, default=0, help="PRNG seed")
+    p.add_argument("--mode", choices=("plan", "mpc"), default="plan",
+                   help="plan: open-loop from s0; mpc: replan every control step")
+    p.add_argument("--mpc-steps", type=positive_int, default=20,
+                   help="control steps of an MPC episode")
+    p.add_argument("--json", dest="json_path", default=None, help="write results as JSON here")
+    p.add_argument("--plot", default=None, help="write a cost-vs-iteration PNG here")
+    p.add_argument("--trace", default=None, help="(sbnc) write the search trace JSON here")
+    p.add_argument("--plot-trace", default=None, help="(sbnc) write the Fig. 4 trace PNG here")
+    p.set_defaults(func=run_plan)
+
+
+def run_plan(args: argparse.Namespace) -> int:
+    import jax
+    import numpy as np
+    from tqdm.auto import trange
+
+    from sbnc.planners import make_planner
+    from sbnc.tasks import get_task
+
+    if (args.trace or args.plot_trace) and args.planner != "sbnc":
+        print("sbnc plan: --trace/--plot-trace need --planner sbnc", file=sys.stderr)
+        return 2
+    task = get_task(args.task)
+    overrides: dict[str, Any] = {}
+    if args.theta0 is not None:
+        overrides["noise_level"] = args.theta0
+    if args.samples is not None:
+        overrides["num_samples"] = args.samples
+    planner = make_planner(args.planner, args.task, **overrides).with_budget(args.iterations)
+    key = jax.random.PRNGKey(args.seed)
+    payload: dict[str, Any] = {
+        "task": args.task,
+        "planner": args.planner,
+        "mode": args.mode,
+        "iterations": args.iterations,
+        "seed": args.seed,
+        "config": planner.config_dict(),
+        "device": device_description(),
+    }
+    start = time.perf_counter()
+    if args.mode == "mpc":
+        result = planner.mpc(task, key=key, steps=args.mpc_steps, iterations=args.iterations,
+                             progress=True)
+        payload.update(
+            dynamics_evaluations=int(result.dynamics_evaluations),
+            cost_history=np.asarray(result.plan_costs).tolist(),
+            episode_cost=float(result.episode_cost),
+            final_cost=float(result.episode_cost),
+            controls=np.asarray(result.controls).tolist(),
+        )
+        history = np.asarray(result.plan_costs)
+        xlabel = "control step"
+    else:
+        # The same computation as Planner.plan for one state (key split the same way),
+        # stepped from Python so the bar can follow each iteration.
+        state = planner.init(task, None, jax.random.split(key, 1)[0])
+        step = jax.jit(planner.step)
+        history = np.empty(args.iterations)
+        for i in trange(args.iterations, desc=f"{args.planner} on {args.task}"):
+            state = step(state)
+            history[i] = float(state.best_cost)
+        payload.update(
+            dynamics_evaluations=int(state.evaluations),
+            cost_history=history.tolist(),
+            final_cost=float(state.best_cost),
+            best_x=np.asarray(state.best_x).tolist(),
+        )
+        if args.trace or args.plot_trace:
+            from sbnc.trace import plot_search_trace, save_trace, search_trace
+
+            trace = search_trace(state)
+            if args.trace:
+                save_trace(trace, args.trace)
+            if args.plot_trace:
+                plot_search_trace(trace, args.plot_trace)
+        xlabel = "solver iteration"
+    payload["wall_s"] = time.perf_counter() - start
+    print(f"{args.planner} on {args.task}: final cost {payload['final_cost']:.4g} after "
+          f"{args.iterations} iterations, {payload['dynamics_evaluations']} simulation steps, "
+          f"{payload['wall_s']:.1f} s")
+    if args.json_path:
+        write_json(args.json_path, payload)
+        print(f"wrote {args.json_path}")
+    if args.plot:
+        from sbnc.plotting import plot_cost_curves
+
+        plot_cost_curves({args.planner: history[None]}, args.plot, xlabel=xlabel,
+                         title=f"{args.task}: {args.planner}")
+        print(f"wrote {args.plot}")
+    return 0
+
+
+# ---------------------------------------------------------------------------
+# Entry point
+# ---------------------------------------------------------------------------
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = OneLineErrorParser(
+        prog="sbnc",
+        description="Sampling-based predictive control with search-based noise control.",
+    )
+    sub = parser.add_subparsers(
+        dest="command", required=True, metavar="COMMAND", parser_class=OneLineErrorParser
+    )
+    add_plan_parser(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the ``sbnc`` command; returns the exit code (2 for bad input)."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    configure_jax()
+    try:
+        return args.func(args)
+    except ValueError as err:
+        # Bad input found past argparse (e.g. a checkpoint for another task): one line.
+        print(f"sbnc {args.command}: error: {err}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

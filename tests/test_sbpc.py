@@ -1,0 +1,203 @@
+"""The SBPC core: eq. (3)/(5), weights, every baseline, batching, determinism, MPC."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from sbnc.noise import covariance, noise_std
+from sbnc.planners import PLANNER_NAMES, make_planner
+from sbnc.planners.base import masked_softmax, mppi_weights, sbpc_update
+from sbnc.planners.dial import DIAL
+from sbnc.planners.mbd import MBD
+from sbnc.tasks.base import Trajectory
+
+BASELINES = ("mppi", "dial", "mbd", "ps")
+
+
+def test_noise_model_eq5():
+    std = noise_std(0.3, 2.0, 4)
+    np.testing.assert_allclose(std, 0.3 * (np.arange(1, 5) / 4) ** 2, rtol=1e-6)
+    np.testing.assert_allclose(noise_std(0.5, 0.0, 3), [0.5, 0.5, 0.5])
+    cov = covariance(0.3, 1.0, 3, 2)
+    assert cov.shape == (6, 6)
+    # Knot-major Kronecker layout: each knot's m controls share that knot's variance.
+    np.testing.assert_allclose(np.diag(cov), np.repeat((0.3 * np.arange(1, 4) / 3) ** 2, 2),
+                               rtol=1e-6)
+    assert np.count_nonzero(cov - np.diag(np.diag(cov))) == 0
+
+
+def test_weights_ignore_non_finite_costs():
+    costs = jnp.array([1.0, jnp.inf, 2.0, jnp.nan, 1.0])
+    w = mppi_weights(jnp.where(jnp.isfinite(costs), costs, jnp.inf), 0.5)
+    assert float(w[1]) == 0.0 and float(w[3]) == 0.0
+    np.testing.assert_allclose(float(jnp.sum(w)), 1.0, rtol=1e-6)
+    np.testing.assert_allclose(float(w[0]), float(w[4]))
+    assert float(w[0]) > float(w[2])
+    assert float(jnp.sum(masked_softmax(jnp.full(3, -jnp.inf)))) == 0.0
+
+
+class IdentityBackend:
+    """A 'simulator' whose state is the control: lets the cost be any function of x."""
+
+    name = "identity"
+
+    def rollout(self, task, params, s0, controls):
+        b, h, m = controls.shape
+        zeros = jnp.zeros((b, h, 0))
+        return Trajectory(controls, controls, zeros, controls)
+
+
+class Quadratic:
+    """Minimal task stand-in: J(x) = 0.5 (x - c)^T A (x - c) on the last knot's controls."""
+
+    def __init__(self, a_diag, center, knots=1):
+        self.a = jnp.asarray(a_diag)
+        self.c = jnp.asarray(center)
+        self.num_knots = knots
+        self.steps_per_knot = 1
+        self.horizon_steps = knots
+        self.nu = len(center)
+
+    def clip_controls(self, x):
+        return x
+
+    def knots_to_controls(self, x):
+        return x
+
+    def trajectory_cost(self, traj):
+        d = traj.ctrl[-1] - self.c
+        return 0.5 * jnp.sum(self.a * d**2)
+
+
+def test_estimator_matches_smoothed_quadratic_gradient():
+    """Eq. (3): sum_i w_i y_i -> Sigma grad log pi~(x), pi~ = exp(-J/lambda) * N(0, Sigma).
+
+    For a quadratic J, pi ~ N(c, lambda A^-1), so pi~ = N(c, lambda A^-1 + Sigma) and
+    Sigma grad log pi~(x) = -Sigma (lambda A^-1 + Sigma)^-1 (x - c), coordinate-wise here.
+    """
+    from sbnc.planners.base import PlannerState
+
+    a = np.array([2.0, 0.5, 1.0])
+    c = np.array([0.3, -0.2, 0.1])
+    x = jnp.array([[1.0, 0.5, -0.4]])
+    lam, sigma, n = 0.5, 0.4, 200_000
+    task = Quadratic(a, c)
+    state = PlannerState(
+        s0=None, params={}, x=x, key=None, iteration=0, best_x=x, best_cost=jnp.inf,
+        evaluations=0, extra=None, task=task, backend=IdentityBackend(),
+    )
+    x_new, _, _ = sbpc_update(state, jnp.full((1, 3), sigma), jax.random.PRNGKey(3), n, lam)
+    estimate = np.asarray(x_new - x)[0]
+    var = sigma**2
+    expected = -var / (lam / a + var) * (np.asarray(x)[0] - c)
+    # Self-normalised importance sampling: error ~ sigma / sqrt(effective N); 200k samples
+    # put it near 1e-3, so 0.01 is a tight test of the sign and the scale.
+    np.testing.assert_allclose(estimate, expected, atol=0.01)
+    assert np.all(np.sign(estimate) == np.sign(expected))
+
+
+@pytest.mark.parametrize("name", BASELINES)
+def test_every_planner_lowers_pendulum_cost(pendulum, name):
+    planner = make_planner(name, "pendulum")
+    result = planner.plan(pendulum, key=jax.random.PRNGKey(0), iterations=30)
+    history = np.asarray(result.cost_history[0])
+    assert history.shape == (30,)
+    assert np.all(np.diff(history) <= 0), "best-so-far cost must never increase"
+    assert history[-1] < 0.8 * history[0], (name, history[0], history[-1])
+    n = planner.num_samples
+    assert int(result.dynamics_evaluations[0]) == 30 * (n + 1) * pendulum.horizon_steps
+    assert np.isfinite(np.asarray(result.best_x)).all()
+
+
+def test_batched_plan_equals_per_state_plans(point_mass):
+    planner = make_planner("mppi", "point_mass", num_samples=16)
+    s0 = point_mass.sample_initial_states(jax.random.PRNGKey(1), 3)
+    key = jax.random.PRNGKey(7)
+    batched = planner.plan(point_mass, s0, key=key, iterations=5)
+    keys = jax.random.split(key, 3)
+    step = jax.jit(planner.step)
+    for i in range(3):
+        state = planner.init(point_mass, None, keys[i], s0=jax.tree.map(lambda a: a[i], s0))
+        history = []
+        for _ in range(5):
+            state = step(state)
+            history.append(float(state.best_cost))
+        np.testing.assert_allclose(history, batched.cost_history[i], rtol=1e-5)
+        np.testing.assert_allclose(state.best_x, batched.best_x[i], rtol=1e-5, atol=1e-6)
+
+
+@pytest.mark.parametrize("name", BASELINES)
+def test_same_seed_same_result(point_mass, name):
+    planner = make_planner(name, "point_mass", num_samples=16)
+    a = planner.plan(point_mass, key=jax.random.PRNGKey(4), iterations=4)
+    b = planner.plan(point_mass, key=jax.random.PRNGKey(4), iterations=4)
+    c = planner.plan(point_mass, key=jax.random.PRNGKey(5), iterations=4)
+    np.testing.assert_array_equal(a.best_x, b.best_x)
+    np.testing.assert_array_equal(a.cost_history, b.cost_history)
+    assert not np.array_equal(a.best_x, c.best_x)
+
+
+def test_warm_start_is_the_first_iterate(point_mass):
+    planner = make_planner("ps", "point_mass", num_samples=4)
+    x0 = jnp.full((1, point_mass.num_knots, point_mass.nu), 0.5)
+    state = planner.init(point_mass, x0[0], jax.random.PRNGKey(0))
+    np.testing.assert_array_equal(state.x, x0[0])
+    result = planner.plan(point_mass, x0_batch=x0, key=jax.random.PRNGKey(0), iterations=1)
+    # Iteration 1 evaluates the warm start itself, so its cost bounds the best from above.
+    traj = state.backend.rollout(point_mass, state.params, state.s0,
+                                 point_mass.knots_to_controls(x0))
+    j0 = float(point_mass.trajectory_cost(jax.tree.map(lambda a: a[0], traj)))
+    assert float(result.best_cost[0]) <= j0 + 1e-5
+
+
+def test_dial_schedule():
+    dial = DIAL(noise_level=0.4, beta1=0.5, beta2=2.0, schedule_iterations=10)
+    std = np.asarray(dial.noise_schedule(jnp.asarray(3.0), 5))
+    h = np.arange(5)
+    np.testing.assert_allclose(std, 0.4 * np.exp(-3 / (0.5 * 10) - (4 - h) / (2.0 * 5)),
+                               rtol=1e-5)
+    assert std[-1] > std[0]
+
+
+def test_mbd_schedule_starts_at_noise_level():
+    sig = np.asarray(MBD(noise_level=0.3, schedule_iterations=100).sigmas())
+    assert sig.shape == (101,)
+    np.testing.assert_allclose(sig[-1], 0.3, rtol=1e-6)
+    assert np.all(np.diff(sig) > 0), "sigma_i grows with the diffusion step i"
+
+
+def test_mpc_mode_runs_closed_loop(pendulum):
+    planner = make_planner("mppi", "pendulum", num_samples=16)
+    result = planner.mpc(pendulum, key=jax.random.PRNGKey(0), steps=6, iterations=3)
+    assert result.states.shape == (7, pendulum.state_dim)
+    assert result.controls.shape == (6, pendulum.nu)
+    assert np.isfinite(float(result.episode_cost))
+    expected = 6 * 3 * 17 * pendulum.horizon_steps
+    assert int(result.dynamics_evaluations) == expected
+    # The executed states follow from the applied knots: replay them open loop.
+    replay = pendulum.knots_to_controls(result.controls)
+    traj = planner.init(pendulum).backend.rollout(
+        pendulum, pendulum.nominal_params(), pendulum.initial_state(), replay[None]
+    )
+    np.testing.assert_allclose(
+        result.states[-1], pendulum.state_vector(jax.tree.map(lambda a: a[0, -1], traj))[0:],
+        rtol=1e-4, atol=1e-5,
+    )
+
+
+def test_planner_config_validation():
+    with pytest.raises(ValueError, match="noise_level"):
+        make_planner("mppi", noise_level=float("nan"))
+    with pytest.raises(ValueError, match="num_samples"):
+        make_planner("mppi", num_samples=0)
+    with pytest.raises(ValueError, match="choose one of"):
+        make_planner("nope")
+    assert set(BASELINES) <= set(PLANNER_NAMES)
+    planner = make_planner("mppi", "cube")
+    assert planner.noise_level == 0.2 and planner.temperature == 0.001
+    assert dataclasses.replace(planner, noise_level=0.3).noise_level == 0.3
