@@ -1,17 +1,24 @@
 <!--
-  CubeRotation: a 16-DoF LEAP-style right hand, palm up, with a free cube resting on its fingers.
+  CubeRotation: a 16-DoF LEAP-style right hand, palm up, with a free cube seated on its fingers.
 
   Written for sbnc from the LEAP hand's published kinematic chain (body frames, joint axes, masses
-  and joint ranges in shared/facts). Every shape is a primitive: meshes are not available, and
-  primitives keep MJX's collision pipeline cheap.
+  and joint ranges: shared/facts/leap-hand-kinematics.md and tasks.md). Link shapes are primitives
+  sized to the extents of the published collision boxes (MuJoCo Menagerie leap_hand); meshes are not
+  available, and primitives keep MJX's collision pipeline cheap.
 
   Joints: each hinge turns about its body's local -z axis at the body origin. The published ranges
   of the curl joints (mcp, pip, dip, cmc, axl, thumb mcp) are the hardware ranges shifted by -0.8 rad,
-  so those joints carry ref=-0.8: qpos = -0.8 is the pose in which the body frames are as tabulated.
+  so those joints carry ref=-0.8: at qpos = -0.8 the body frames are as tabulated (finger straight).
 
-  Collisions: only the cube is in collision layer 1 (contype 1); hand geoms have contype 0 and
-  conaffinity 1, so they touch the cube but never each other or the palm. Geoms in class "visual"
+  Contacts: only the cube is in collision layer 1 (contype 1). Hand geoms have contype 0 and
+  conaffinity 1, so they touch the cube but never each other, and no hand-hand pair is ever
+  tested. Per finger there are three capsules (knuckle block, middle link, distal link with its
+  pad); the thumb has two; one box for the palm catches a dropped cube. Geoms of class "visual"
   (group 2) carry the link masses and take part in no contact.
+
+  The home keyframe seats the cube (centre near 0.107 0 0.087) on the distal links of the index,
+  middle and ring fingers, curled back over the palm; the soft servos (kp 0.2) hold it only while
+  they keep pushing, as on the published model, which drops the cube with zero control.
 -->
 <mujoco model="sbnc_cube_rotation">
   <compiler angle="radian" autolimits="true"/>
@@ -83,7 +90,9 @@
 
     <body name="mount">
       <geom class="visual" size="0.01 0.03 0.005" pos="0.04 0.02 0.005" mass="0.003"/>
-      <site name="grasp" pos="0.11 0 0.03" size="0.005"/>
+      <!-- The position reference sits at the seated cube's centre (the published 0.03 m lies
+           5.7 cm below the seat on this model, and planners lowered the cube towards it). -->
+      <site name="grasp" pos="0.11 0 0.087" size="0.005"/>
 
       <body name="palm" pos="0.124 -0.0305 -0.0604" quat="0 0.985 0 -0.1724">
         <geom class="visual" size="0.05 0.068 0.02" pos="-0.05 -0.037 -0.012" mass="0.237"/>
@@ -94,10 +103,10 @@
         <body name="if_bs" pos="-0.007 0.023 -0.0187" quat="0.5 0.5 0.5 -0.5">
           <joint name="if_mcp" class="mcp"/>
           <geom class="visual" size="0.012 0.022 0.012" pos="-0.014 0.024 0.0147" mass="0.044"/>
-          <geom name="if_bs" class="collision" size="0.011" fromto="0 0.008 0.0147 -0.012 0.036 0.0147"/>
           <body name="if_px" pos="-0.0122 0.0381 0.0145" quat="0.5 -0.5 -0.5 0.5">
             <joint name="if_rot" class="rot"/>
             <geom class="visual" size="0.015 0.012 0.01" pos="0.0075 0 -0.011" mass="0.032"/>
+            <geom name="if_px" class="collision" size="0.012" fromto="-0.008 0 -0.011 0.019 0 -0.011"/>
             <body name="if_md" pos="0.015 0.0143 -0.013" quat="0.5 0.5 -0.5 0.5">
               <joint name="if_pip" class="pip"/>
               <geom class="visual" size="0.011 0.02 0.012" pos="0.003 -0.022 0.015" mass="0.037"/>
@@ -116,10 +125,10 @@
         <body name="mf_bs" pos="-0.0071 -0.0224 -0.0187" quat="0.5 0.5 0.5 -0.5">
           <joint name="mf_mcp" class="mcp"/>
           <geom class="visual" size="0.012 0.022 0.012" pos="-0.014 0.024 0.0147" mass="0.044"/>
-          <geom name="mf_bs" class="collision" size="0.011" fromto="0 0.008 0.0147 -0.012 0.036 0.0147"/>
           <body name="mf_px" pos="-0.0122 0.0381 0.0145" quat="0.5 -0.5 -0.5 0.5">
             <joint name="mf_rot" class="rot"/>
             <geom class="visual" size="0.015 0.012 0.01" pos="0.0075 0 -0.011" mass="0.032"/>
+            <geom name="mf_px" class="collision" size="0.012" fromto="-0.008 0 -0.011 0.019 0 -0.011"/>
             <body name="mf_md" pos="0.015 0.0143 -0.013" quat="0.5 0.5 -0.5 0.5">
               <joint name="mf_pip" class="pip"/>
               <geom class="visual" size="0.011 0.02 0.012" pos="0.003 -0.022 0.015" mass="0.037"/>
@@ -138,10 +147,10 @@
         <body name="rf_bs" pos="-0.0071 -0.0678 -0.0187" quat="0.5 0.5 0.5 -0.5">
           <joint name="rf_mcp" class="mcp"/>
           <geom class="visual" size="0.012 0.022 0.012" pos="-0.014 0.024 0.0147" mass="0.044"/>
-          <geom name="rf_bs" class="collision" size="0.011" fromto="0 0.008 0.0147 -0.012 0.036 0.0147"/>
           <body name="rf_px" pos="-0.0122 0.0381 0.0145" quat="0.5 -0.5 -0.5 0.5">
             <joint name="rf_rot" class="rot"/>
             <geom class="visual" size="0.015 0.012 0.01" pos="0.0075 0 -0.011" mass="0.032"/>
+            <geom name="rf_px" class="collision" size="0.012" fromto="-0.008 0 -0.011 0.019 0 -0.011"/>
             <body name="rf_md" pos="0.015 0.0143 -0.013" quat="0.5 0.5 -0.5 0.5">
               <joint name="rf_pip" class="pip"/>
               <geom class="visual" size="0.011 0.02 0.012" pos="0.003 -0.022 0.015" mass="0.037"/>
@@ -209,8 +218,13 @@
     <position name="th_ipl" joint="th_ipl" class="th_ipl"/>
   </actuator>
 
-  <sensor>
-    <framepos name="cube_pos" objtype="body" objname="cube" reftype="site" refname="grasp"/>
-    <framequat name="cube_quat" objtype="body" objname="cube"/>
-  </sensor>
+  <!-- The cube seated on the curled index, middle and ring distal links, found by holding this pose
+    with stiff servos until the cube came to rest; ctrl is the pose plus the gravity and contact load
+    divided by kp, so the nominal (soft) servos start in equilibrium. -->
+  <keyframe>
+    <key name="home"
+      qpos="0.7994 0.1002 0.0007 0.3002  0.7997 0.0000 0.0013 0.3005  1.0001 -0.6008 -0.2994 0.3003  -0.0012 -0.0009 0.0006 0.0001
+            0.1074 0.0002 0.0874  1.0000 -0.0012 0.0027 0.0001"
+      ctrl="0.8565 0.0834 -0.0718 0.2753  0.8342 -0.0046 -0.1258 0.2552  0.9887 -0.5200 -0.3580 0.2654  0.1160 0.0877 -0.0560 -0.0115"/>
+  </keyframe>
 </mujoco>

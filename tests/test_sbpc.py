@@ -18,6 +18,18 @@ from sbnc.tasks.base import Trajectory
 
 BASELINES = ("mppi", "dial", "mbd", "ps")
 
+# One planner configuration, iteration count and batch size for the point-mass tests, so
+# that they share compiled plans (jit caches on the planner's value and the shapes).
+QUICK_SAMPLES, QUICK_ITERATIONS = 16, 4
+
+
+def quick(name):
+    return make_planner(name, "point_mass", num_samples=QUICK_SAMPLES)
+
+
+def two_states(task):
+    return task.sample_initial_states(jax.random.PRNGKey(1), 2)
+
 
 def test_noise_model_eq5():
     std = noise_std(0.3, 2.0, 4)
@@ -47,8 +59,7 @@ class IdentityBackend:
     name = "identity"
 
     def rollout(self, task, params, s0, controls):
-        b, h, m = controls.shape
-        zeros = jnp.zeros((b, h, 0))
+        zeros = jnp.zeros((*controls.shape[:2], 0))
         return Trajectory(controls, controls, zeros, controls)
 
 
@@ -88,8 +99,8 @@ def test_estimator_matches_smoothed_quadratic_gradient():
     lam, sigma, n = 0.5, 0.4, 200_000
     task = Quadratic(a, c)
     state = PlannerState(
-        s0=None, params={}, x=x, key=None, iteration=0, best_x=x, best_cost=jnp.inf,
-        evaluations=0, extra=None, task=task, backend=IdentityBackend(),
+        s0=None, params={}, x=x, key=None, noise_level=sigma, iteration=0, best_x=x,
+        best_cost=jnp.inf, evaluations=0, extra=None, task=task, backend=IdentityBackend(),
     )
     x_new, _, _ = sbpc_update(state, jnp.full((1, 3), sigma), jax.random.PRNGKey(3), n, lam)
     estimate = np.asarray(x_new - x)[0]
@@ -115,16 +126,17 @@ def test_every_planner_lowers_pendulum_cost(pendulum, name):
 
 
 def test_batched_plan_equals_per_state_plans(point_mass):
-    planner = make_planner("mppi", "point_mass", num_samples=16)
-    s0 = point_mass.sample_initial_states(jax.random.PRNGKey(1), 3)
+    planner = quick("mppi")
+    s0 = two_states(point_mass)
     key = jax.random.PRNGKey(7)
-    batched = planner.plan(point_mass, s0, key=key, iterations=5)
-    keys = jax.random.split(key, 3)
+    batched = planner.plan(point_mass, s0, key=key, iterations=QUICK_ITERATIONS)
+    keys = jax.random.split(key, 2)
     step = jax.jit(planner.step)
-    for i in range(3):
-        state = planner.init(point_mass, None, keys[i], s0=jax.tree.map(lambda a: a[i], s0))
+    for i in range(2):
+        s0_i = jax.tree.map(lambda a, i=i: a[i], s0)
+        state = planner.init(point_mass, None, keys[i], s0=s0_i)
         history = []
-        for _ in range(5):
+        for _ in range(QUICK_ITERATIONS):
             state = step(state)
             history.append(float(state.best_cost))
         np.testing.assert_allclose(history, batched.cost_history[i], rtol=1e-5)
@@ -133,31 +145,33 @@ def test_batched_plan_equals_per_state_plans(point_mass):
 
 @pytest.mark.parametrize("name", BASELINES)
 def test_same_seed_same_result(point_mass, name):
-    planner = make_planner(name, "point_mass", num_samples=16)
-    a = planner.plan(point_mass, key=jax.random.PRNGKey(4), iterations=4)
-    b = planner.plan(point_mass, key=jax.random.PRNGKey(4), iterations=4)
-    c = planner.plan(point_mass, key=jax.random.PRNGKey(5), iterations=4)
+    planner, s0 = quick(name), two_states(point_mass)
+    a = planner.plan(point_mass, s0, key=jax.random.PRNGKey(4), iterations=QUICK_ITERATIONS)
+    b = planner.plan(point_mass, s0, key=jax.random.PRNGKey(4), iterations=QUICK_ITERATIONS)
+    c = planner.plan(point_mass, s0, key=jax.random.PRNGKey(5), iterations=QUICK_ITERATIONS)
     np.testing.assert_array_equal(a.best_x, b.best_x)
     np.testing.assert_array_equal(a.cost_history, b.cost_history)
     assert not np.array_equal(a.best_x, c.best_x)
 
 
 def test_warm_start_is_the_first_iterate(point_mass):
-    planner = make_planner("ps", "point_mass", num_samples=4)
-    x0 = jnp.full((1, point_mass.num_knots, point_mass.nu), 0.5)
+    planner = quick("ps")
+    x0 = jnp.full((2, point_mass.num_knots, point_mass.nu), 0.5)
     state = planner.init(point_mass, x0[0], jax.random.PRNGKey(0))
     np.testing.assert_array_equal(state.x, x0[0])
-    result = planner.plan(point_mass, x0_batch=x0, key=jax.random.PRNGKey(0), iterations=1)
-    # Iteration 1 evaluates the warm start itself, so its cost bounds the best from above.
+    s0 = jax.tree.map(lambda a: jnp.stack([a, a]), point_mass.initial_state())
+    result = planner.plan(point_mass, s0, x0, key=jax.random.PRNGKey(0),
+                          iterations=QUICK_ITERATIONS)
+    # Iteration 1 evaluates the warm start itself, so its cost bounds the first best.
     traj = state.backend.rollout(point_mass, state.params, state.s0,
                                  point_mass.knots_to_controls(x0))
     j0 = float(point_mass.trajectory_cost(jax.tree.map(lambda a: a[0], traj)))
-    assert float(result.best_cost[0]) <= j0 + 1e-5
+    assert float(result.cost_history[0, 0]) <= j0 + 1e-5
 
 
 def test_dial_schedule():
     dial = DIAL(noise_level=0.4, beta1=0.5, beta2=2.0, schedule_iterations=10)
-    std = np.asarray(dial.noise_schedule(jnp.asarray(3.0), 5))
+    std = np.asarray(dial.noise_schedule(0.4, jnp.asarray(3.0), 5))
     h = np.arange(5)
     np.testing.assert_allclose(std, 0.4 * np.exp(-3 / (0.5 * 10) - (4 - h) / (2.0 * 5)),
                                rtol=1e-5)
@@ -165,7 +179,7 @@ def test_dial_schedule():
 
 
 def test_mbd_schedule_starts_at_noise_level():
-    sig = np.asarray(MBD(noise_level=0.3, schedule_iterations=100).sigmas())
+    sig = np.asarray(MBD(schedule_iterations=100).sigmas(0.3))
     assert sig.shape == (101,)
     np.testing.assert_allclose(sig[-1], 0.3, rtol=1e-6)
     assert np.all(np.diff(sig) > 0), "sigma_i grows with the diffusion step i"
@@ -201,3 +215,17 @@ def test_planner_config_validation():
     planner = make_planner("mppi", "cube")
     assert planner.noise_level == 0.2 and planner.temperature == 0.001
     assert dataclasses.replace(planner, noise_level=0.3).noise_level == 0.3
+
+
+@pytest.mark.parametrize("name", BASELINES)
+def test_noise_level_batch_matches_configured_level(point_mass, name):
+    planner, s0 = quick(name), two_states(point_mass)
+    key = jax.random.PRNGKey(2)
+    level = planner.noise_level
+    swept = planner.plan(point_mass, s0, key=key, iterations=QUICK_ITERATIONS,
+                         noise_level_batch=jnp.array([0.05, level]))
+    configured = planner.plan(point_mass, s0, key=key, iterations=QUICK_ITERATIONS)
+    # The traced override at the configured value is the configured planner exactly...
+    np.testing.assert_array_equal(swept.best_x[1], configured.best_x[1])
+    # ...and another value changes the plan from the same keys.
+    assert not np.allclose(swept.best_x[0], configured.best_x[0])

@@ -28,7 +28,8 @@ Array = jax.Array
 @partial(
     jax.tree_util.register_dataclass,
     data_fields=[
-        "s0", "params", "x", "key", "iteration", "best_x", "best_cost", "evaluations", "extra",
+        "s0", "params", "x", "key", "noise_level", "iteration", "best_x", "best_cost",
+        "evaluations", "extra",
     ],
     meta_fields=["task", "backend"],
 )
@@ -41,6 +42,9 @@ class PlannerState:
         params: model parameters the rollouts use (f_sim or an f_real draw).
         x: the current iterate, control knots of shape (K, m).
         key: PRNG key for the next iteration.
+        noise_level: the (initial) noise level in use; the planner's configured value
+            unless ``init``/``plan`` overrode it (a traced value, so a sweep over noise
+            levels compiles once).
         iteration: SBPC iterations done.
         best_x: the lowest-cost sequence evaluated so far.
         best_cost: its cost-to-go J(s0, best_x) (inf before the first iteration).
@@ -54,6 +58,7 @@ class PlannerState:
     params: ModelParams
     x: Array
     key: Array
+    noise_level: Array
     iteration: Array
     best_x: Array
     best_cost: Array
@@ -222,6 +227,7 @@ class Planner:
         s0: SimState | None = None,
         params: ModelParams | None = None,
         backend: Any = None,
+        noise_level: Array | float | None = None,
     ) -> PlannerState:
         """Start planning.
 
@@ -232,6 +238,7 @@ class Planner:
             s0: the initial state; default the task's nominal initial state.
             params: model parameters for the rollouts; default the nominal (f_sim) ones.
             backend: rollout backend; default MJX.
+            noise_level: overrides the configured ``noise_level`` (may be traced).
         """
         x0 = task.nominal_controls() if x0 is None else task.clip_controls(jnp.asarray(x0))
         state = PlannerState(
@@ -239,6 +246,9 @@ class Planner:
             params=task.nominal_params() if params is None else params,
             x=x0,
             key=jax.random.PRNGKey(0) if key is None else key,
+            noise_level=jnp.asarray(
+                self.noise_level if noise_level is None else noise_level, jnp.float32
+            ),
             iteration=jnp.zeros((), jnp.int32),
             best_x=x0,
             best_cost=jnp.full((), jnp.inf, x0.dtype),
@@ -280,6 +290,7 @@ class Planner:
         iterations: int = 100,
         params_batch: ModelParams | None = None,
         backend: Any = None,
+        noise_level_batch: Array | None = None,
     ) -> PlanResult:
         """Plan a batch of initial states in one jitted call.
 
@@ -291,6 +302,8 @@ class Planner:
             iterations: SBPC iterations per state (T >= 1).
             params_batch: model parameters per state (leading axis B); default nominal.
             backend: rollout backend; default MJX.
+            noise_level_batch: a noise level per state, (B,), replacing the configured
+                one (Table I sweeps theta0 this way in one compiled call).
 
         Returns:
             A :class:`PlanResult` with batch axis B.
@@ -306,10 +319,12 @@ class Planner:
             params_batch = jax.tree.map(
                 lambda a: jnp.broadcast_to(a, (batch, *a.shape)), task.nominal_params()
             )
+        if noise_level_batch is None:
+            noise_level_batch = jnp.full((batch,), self.noise_level, jnp.float32)
         keys = jax.random.split(jax.random.PRNGKey(0) if key is None else key, batch)
         backend = MJXBackend() if backend is None else backend
         return _plan_batch(self.with_budget(iterations), task, backend, iterations, s0_batch,
-                           x0_batch, keys, params_batch)
+                           x0_batch, keys, params_batch, noise_level_batch)
 
     def mpc(
         self,
@@ -369,9 +384,10 @@ class Planner:
 
 
 @partial(jax.jit, static_argnums=(0, 1, 2, 3))
-def _plan_batch(planner, task, backend, iterations, s0, x0, keys, params) -> PlanResult:
-    def single(s0, x0, key, params):
-        state = planner.init(task, x0, key, s0=s0, params=params, backend=backend)
+def _plan_batch(planner, task, backend, iterations, s0, x0, keys, params, levels) -> PlanResult:
+    def single(s0, x0, key, params, level):
+        state = planner.init(task, x0, key, s0=s0, params=params, backend=backend,
+                             noise_level=level)
 
         def body(state, _):
             state = planner.step(state)
@@ -380,7 +396,7 @@ def _plan_batch(planner, task, backend, iterations, s0, x0, keys, params) -> Pla
         state, history = jax.lax.scan(body, state, None, length=iterations)
         return state, history
 
-    final, history = jax.vmap(single)(s0, x0, keys, params)
+    final, history = jax.vmap(single)(s0, x0, keys, params, levels)
     return PlanResult(
         best_x=final.best_x,
         best_cost=final.best_cost,

@@ -31,16 +31,17 @@ class DIAL(Planner):
 
     name = "dial"
 
-    def noise_schedule(self, iteration: jax.Array, num_knots: int) -> jax.Array:
+    def noise_schedule(self, sigma0: jax.Array, iteration: jax.Array, num_knots: int) -> jax.Array:
         """The per-knot standard deviation at ``iteration``, shape (K,)."""
         h = jnp.arange(num_knots, dtype=jnp.float32)
-        return self.noise_level * jnp.exp(
+        return sigma0 * jnp.exp(
             -iteration / (self.beta1 * self.schedule_iterations)
             - (num_knots - 1 - h) / (self.beta2 * num_knots)
         )
 
     def step(self, state: PlannerState) -> PlannerState:
         key, sub = jax.random.split(state.key)
-        std = self.noise_schedule(state.iteration, state.task.num_knots)[:, None]
+        std = self.noise_schedule(state.noise_level, state.iteration, state.task.num_knots)
+        std = std[:, None]
         x, candidates, costs = sbpc_update(state, std, sub, self.num_samples, self.temperature)
         return record(state, x, candidates, costs, key)

@@ -28,7 +28,7 @@ class MBD(Planner):
     l_n = (r_n - mean r) / (std r * tau) and set Ybar = sum_n softmax(l)_n Y0_n.
 
     To sweep an initial noise level theta0 as in Table I, the whole schedule is scaled
-    by s = noise_level / sigma_T, so the first (largest) sigma equals ``noise_level``.
+    by s = noise_level / sigma_T, so the first (largest) sigma equals the noise level.
 
     The score step of MBD, Y_{i-1} = (Y_i + (1 - abar_i) score) / sqrt(alpha_i) with
     score = (-Y_i + sqrt(abar_i) Ybar) / (1 - abar_i), gives Y_{i-1} = sqrt(abar_{i-1}) Ybar,
@@ -49,17 +49,18 @@ class MBD(Planner):
 
     name = "mbd"
 
-    def sigmas(self) -> jax.Array:
-        """sigma_i for i = 0 ... T (index i = reverse step), scaled so sigma_T = noise_level."""
+    def sigmas(self, first: jax.Array | float) -> jax.Array:
+        """sigma_i for i = 0 ... T (index i = reverse step), scaled so sigma_T = ``first``."""
         betas = jnp.linspace(self.beta_start, self.beta_end, self.schedule_iterations + 1)
         sigma = jnp.sqrt(1.0 - jnp.cumprod(1.0 - betas))
-        return sigma * (self.noise_level / sigma[-1])
+        return sigma * (first / sigma[-1])
 
     def step(self, state: PlannerState) -> PlannerState:
         key, sub = jax.random.split(state.key)
         # Past the schedule's end keep refining at its last (smallest) level, i = 1.
         i = jnp.maximum(self.schedule_iterations - state.iteration, 1)
-        candidates, costs = evaluate_candidates(state, self.sigmas()[i], sub, self.num_samples)
+        std = self.sigmas(state.noise_level)[i]
+        candidates, costs = evaluate_candidates(state, std, sub, self.num_samples)
         rewards = -costs[1:]
         finite = jnp.isfinite(rewards)
         count = jnp.maximum(jnp.sum(finite), 1)

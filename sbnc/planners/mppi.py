@@ -27,6 +27,6 @@ class MPPI(Planner):
 
     def step(self, state: PlannerState) -> PlannerState:
         key, sub = jax.random.split(state.key)
-        std = noise_std(self.noise_level, 0.0, state.task.num_knots)[:, None]
+        std = noise_std(state.noise_level, 0.0, state.task.num_knots)[:, None]
         x, candidates, costs = sbpc_update(state, std, sub, self.num_samples, self.temperature)
         return record(state, x, candidates, costs, key)

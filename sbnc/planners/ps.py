@@ -22,7 +22,7 @@ class PredictiveSampling(Planner):
 
     def step(self, state: PlannerState) -> PlannerState:
         key, sub = jax.random.split(state.key)
-        std = noise_std(self.noise_level, 0.0, state.task.num_knots)[:, None]
+        std = noise_std(state.noise_level, 0.0, state.task.num_knots)[:, None]
         candidates, costs = evaluate_candidates(state, std, sub, self.num_samples)
         # The iterate is candidate 0, so an all-worse (or all non-finite) draw keeps it.
         return record(state, candidates[jnp.argmin(costs)], candidates, costs, key)

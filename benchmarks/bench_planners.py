@@ -1,0 +1,117 @@
+"""Per-iteration cost of every planner next to the raw batched rollout it is built on.
+
+For each task and N it times (after compilation, median over repeats):
+- ``rollout``: one jitted batched rollout of N + 1 sequences over the horizon (the limit);
+- each planner: a ``plan`` of T iterations, divided by T.
+The ratio planner / rollout is the SBPC overhead (target <= 1.3).
+
+Example:
+    python benchmarks/bench_planners.py --tasks crane --samples 128 1024 --json bench.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import statistics
+import subprocess
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+
+from sbnc.backends import BACKEND_NAMES, get_backend
+from sbnc.planners import PLANNER_NAMES, make_planner
+from sbnc.tasks import get_task
+
+
+def timed(fn, repeats: int) -> tuple[float, float]:
+    """(first-call seconds, median seconds of ``repeats`` further calls) of ``fn()``."""
+    start = time.perf_counter()
+    jax.block_until_ready(fn())
+    first = time.perf_counter() - start
+    runs = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        jax.block_until_ready(fn())
+        runs.append(time.perf_counter() - start)
+    return first, statistics.median(runs)
+
+
+def bench_task(task_name: str, samples: int, planners: list[str], iterations: int,
+               repeats: int, backend_name: str) -> list[dict]:
+    task = get_task(task_name)
+    backend = get_backend(backend_name)
+    steps = (samples + 1) * task.horizon_steps
+    controls = jnp.broadcast_to(task.knots_to_controls(task.nominal_controls()),
+                                (samples + 1, task.horizon_steps, task.nu))
+    rollout = jax.jit(lambda c: backend.rollout(task, task.nominal_params(),
+                                                task.initial_state(), c).qpos)
+    compile_s, rollout_s = timed(lambda: rollout(controls), repeats)
+    rows = [dict(task=task_name, backend=backend_name, samples=samples, planner="rollout",
+                 compile_s=compile_s, iteration_s=rollout_s, steps_per_s=steps / rollout_s,
+                 ratio=1.0)]
+    for name in planners:
+        planner = make_planner(name, task_name, num_samples=samples)
+        keys = iter(jax.random.split(jax.random.PRNGKey(0), repeats + 1))
+
+        def run(planner=planner, keys=keys):
+            return planner.plan(task, key=next(keys), iterations=iterations,
+                                backend=backend).best_cost
+
+        first, total = timed(run, repeats)
+        per_iter = total / iterations
+        rows.append(dict(task=task_name, backend=backend_name, samples=samples, planner=name,
+                         compile_s=first - total, iteration_s=per_iter,
+                         steps_per_s=steps / per_iter, ratio=per_iter / rollout_s))
+    return rows
+
+
+def git_commit() -> str:
+    try:
+        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
+                              text=True, check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--tasks", nargs="+", default=["crane"])
+    parser.add_argument("--samples", nargs="+", type=int, default=[128, 1024])
+    parser.add_argument("--planners", nargs="+", default=list(PLANNER_NAMES),
+                        choices=PLANNER_NAMES)
+    parser.add_argument("--iterations", type=int, default=10, help="iterations per timed plan")
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--backend", default="mjx", choices=BACKEND_NAMES)
+    parser.add_argument("--json", default=None, help="write the rows and metadata here")
+    args = parser.parse_args()
+
+    device = jax.devices()[0]
+    meta = dict(
+        device=getattr(device, "device_kind", device.platform), platform=device.platform,
+        cpu_count=os.cpu_count(), machine=platform.machine(), jax=jax.__version__,
+        commit=git_commit(), iterations=args.iterations, repeats=args.repeats,
+    )
+    print(json.dumps(meta))
+    print(f"{'task':<8} {'N':>5} {'planner':<8} {'compile s':>9} {'ms/iter':>9} "
+          f"{'steps/s':>10} {'x rollout':>9}")
+    rows = []
+    for task_name in args.tasks:
+        for n in args.samples:
+            for row in bench_task(task_name, n, args.planners, args.iterations, args.repeats,
+                                  args.backend):
+                rows.append(row)
+                print(f"{row['task']:<8} {row['samples']:>5} {row['planner']:<8} "
+                      f"{row['compile_s']:>9.1f} {1e3 * row['iteration_s']:>9.2f} "
+                      f"{row['steps_per_s']:>10.3g} {row['ratio']:>9.2f}", flush=True)
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(dict(meta=meta, rows=rows), indent=2))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,206 @@
+"""CubeRotation: turn a cube held on a LEAP-style hand to a goal orientation (Experiment 1).
+
+The model (``models/cube.xml``) is a 16-DoF right hand, palm up, with a free cube seated on the
+curled index, middle and ring fingers. Its soft position servos (kp 0.2) make the grasp a
+balance the plan has to keep: costs reward the cube's orientation for matching the goal and
+penalise it steeply for leaving the grasp region.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+
+from sbnc.tasks.base import Array, ModelParams, SimState, Task
+
+_POSITION_TOLERANCE = 0.015
+"""Radius (m) of the horizontal region around the grasp site in which the cube goes unpenalised."""
+
+
+def quat_mul(a: Array, b: Array) -> Array:
+    """Hamilton product a ⊗ b of quaternions stored as (w, x, y, z)."""
+    aw, ax, ay, az = a[..., 0], a[..., 1], a[..., 2], a[..., 3]
+    bw, bx, by, bz = b[..., 0], b[..., 1], b[..., 2], b[..., 3]
+    return jnp.stack(
+        [
+            aw * bw - ax * bx - ay * by - az * bz,
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+        ],
+        axis=-1,
+    )
+
+
+def quat_conj(q: Array) -> Array:
+    """Conjugate of a quaternion (the inverse of a unit quaternion)."""
+    return q * jnp.array([1.0, -1.0, -1.0, -1.0], dtype=q.dtype)
+
+
+def quat_to_rotvec(q: Array) -> Array:
+    """Rotation vector (axis times angle, angle in [0, pi]) of a unit quaternion.
+
+    q and -q give the same vector: the sign is fixed by making the scalar part non-negative,
+    so a cube that has turned by 2*pi is not mistaken for one that is maximally wrong.
+    """
+    q = jnp.where(q[..., :1] < 0.0, -q, q)
+    w, v = q[..., 0], q[..., 1:]
+    s2 = jnp.sum(jnp.square(v), axis=-1)
+    small = s2 < 1e-14
+    # angle / sin(angle / 2) tends to 2 / w as the rotation vanishes. Branch (and keep the unused
+    # branch away from 0, since jnp.where differentiates both) so that neither the value nor
+    # its gradient is NaN at the goal.
+    s = jnp.sqrt(jnp.where(small, 1.0, s2))
+    scale = jnp.where(small, 2.0 / jnp.maximum(w, 1e-7), 2.0 * jnp.arctan2(s, w) / s)
+    return scale[..., None] * v
+
+
+def yaw_quat(angle: Array | float) -> Array:
+    """Quaternion of a rotation by ``angle`` (rad) about the world vertical axis."""
+    half = 0.5 * jnp.asarray(angle, jnp.float32)
+    zero = jnp.zeros_like(half)
+    return jnp.stack([jnp.cos(half), zero, zero, jnp.sin(half)], axis=-1)
+
+
+class CubeRotation(Task):
+    """Rotate a cube held on the LEAP hand to a goal orientation while keeping it in the grasp.
+
+    Horizon: the default plan is 8 knots of 10 steps (0.8 s at dt = 0.01 s), against the
+    published MPC setting of 4 knots over 0.25 s. The paper plans open loop from a fixed s0, so
+    the whole 90 degree turn has to fit in one plan, and 0.25 s cannot hold it: the servos are
+    slow, a finger settling on a new set-point with a time constant of (damping 0.05 + kv 0.01)
+    / kp 0.2 = 0.3 s, and a turn takes a push and a catch. Checked on this model with a plain
+    cross-entropy search (128 samples, 60 iterations, MuJoCo's C engine): at 0.8 s its
+    best-cost plans end 10 to 20 degrees from the goal with the cube still on the fingers, and
+    single samples within 4 degrees; at 0.6 s single samples get there too, but the best-cost
+    plans stop 25 to 35 degrees short, so 0.8 s leaves margin. Knots every 0.1 s (a third of
+    the servo time constant) are fine enough for those strokes while keeping the search at
+    128 dimensions; 80 steps stays inside the project's budget of 100 per rollout.
+
+    Attributes:
+        goal_quat: goal orientation of the cube (w, x, y, z).
+        grasp_pos: world position of the ``grasp`` site, the cube's position reference.
+        home_qpos: configuration of the ``home`` keyframe (the cube seated on the fingers).
+        home_ctrl: servo set-points of the ``home`` keyframe (the hold that keeps the cube seated).
+    """
+
+    name = "cube"
+    randomized_fields = ("geom_friction",)
+
+    def __init__(
+        self, num_knots: int = 8, steps_per_knot: int = 10, goal_quat: Array | None = None
+    ) -> None:
+        """Load the model and fix the goal.
+
+        Args:
+            num_knots: control knots K in one plan.
+            steps_per_knot: simulation steps each knot is held for.
+            goal_quat: goal orientation (w, x, y, z) of the cube, normalised here. Defaults to
+                the home orientation turned 90 degrees about the world vertical axis.
+        """
+        model = self.load_model("cube.xml")
+        super().__init__(model, num_knots, steps_per_knot)
+        if model.nkey < 1 or model.key(0).name != "home":
+            raise ValueError("cube.xml must define the 'home' keyframe first")
+
+        # Read the cube's slice of qpos from its free joint so that the model can grow (more
+        # hand joints, sensors) without silently shifting the indices the costs use.
+        cube_joint = model.joint("cube")
+        if cube_joint.type[0] != mujoco.mjtJoint.mjJNT_FREE:
+            raise ValueError("the cube joint must be a free joint")
+        adr = int(cube_joint.qposadr[0])
+        self._pos_idx = np.arange(adr, adr + 3)
+        self._quat_idx = np.arange(adr + 3, adr + 7)
+        self._hand_idx = np.array(
+            [
+                model.jnt_qposadr[j]
+                for j in range(model.njnt)
+                if model.jnt_type[j] == mujoco.mjtJoint.mjJNT_HINGE
+            ]
+        )
+
+        # The grasp site hangs off fixed bodies, so its world position is a constant.
+        data = mujoco.MjData(model)
+        mujoco.mj_kinematics(model, data)
+        self.grasp_pos = jnp.asarray(data.site("grasp").xpos, jnp.float32)
+
+        self.home_qpos = jnp.asarray(model.key_qpos[0], jnp.float32)
+        self.home_ctrl = jnp.asarray(model.key_ctrl[0], jnp.float32)
+        home_quat = self.home_qpos[self._quat_idx]
+        if goal_quat is None:
+            goal = quat_mul(yaw_quat(0.5 * np.pi), home_quat)
+        else:
+            goal = jnp.asarray(goal_quat, jnp.float32).reshape(4)
+        self.goal_quat = goal / jnp.linalg.norm(goal)
+
+    # Cost terms ------------------------------------------------------------
+
+    def cube_position(self, qpos: Array) -> Array:
+        """World position of the cube's centre."""
+        return qpos[..., self._pos_idx]
+
+    def cube_quat(self, qpos: Array) -> Array:
+        """Orientation (w, x, y, z) of the cube."""
+        return qpos[..., self._quat_idx]
+
+    def position_cost(self, qpos: Array) -> Array:
+        """Horizontal grasp cost: a gentle bowl inside 1.5 cm, a steep wall outside it."""
+        e = self.cube_position(qpos)[..., :2] - self.grasp_pos[:2]
+        sq = jnp.sum(jnp.square(e), axis=-1)
+        return 0.1 * sq + 100.0 * jnp.maximum(sq - _POSITION_TOLERANCE**2, 0.0)
+
+    def orientation_error(self, qpos: Array) -> Array:
+        """Rotation vector of q_goal^-1 ⊗ q: the turn still needed, as axis times angle."""
+        return quat_to_rotvec(quat_mul(quat_conj(self.goal_quat), self.cube_quat(qpos)))
+
+    def running_cost(self, qpos: Array, qvel: Array, sensordata: Array, ctrl: Array) -> Array:
+        """Stage cost: grasp position + squared orientation error + a small control penalty."""
+        del qvel, sensordata
+        orientation = jnp.sum(jnp.square(self.orientation_error(qpos)), axis=-1)
+        return self.position_cost(qpos) + orientation + 0.001 * jnp.sum(jnp.square(ctrl), axis=-1)
+
+    def terminal_cost(self, qpos: Array, qvel: Array, sensordata: Array) -> Array:
+        """Terminal cost: squared 3-D distance of the cube from the grasp site, weight 100."""
+        del qvel, sensordata
+        return 100.0 * jnp.sum(jnp.square(self.cube_position(qpos) - self.grasp_pos), axis=-1)
+
+    # Controls and states -------------------------------------------------------
+
+    def nominal_controls(self) -> Array:
+        """The home keyframe's hold on every knot, so an unprimed plan keeps the cube seated."""
+        knots = jnp.broadcast_to(self.home_ctrl, (self.num_knots, self.nu))
+        return self.clip_controls(knots)
+
+    def sample_initial_state(self, key: Array) -> SimState:
+        """Draw s0: the home state, slightly disturbed.
+
+        The hand joints are jittered by U[-0.02, 0.02] rad each and the cube is turned by
+        U[-0.1, 0.1] rad about the vertical through its centre, which keeps it seated.
+        """
+        k_hand, k_yaw = jax.random.split(key)
+        qpos = self.home_qpos
+        jitter = jax.random.uniform(k_hand, (self._hand_idx.size,), minval=-0.02, maxval=0.02)
+        qpos = qpos.at[self._hand_idx].add(jitter)
+        yaw = jax.random.uniform(k_yaw, (), minval=-0.1, maxval=0.1)
+        qpos = qpos.at[self._quat_idx].set(quat_mul(yaw_quat(yaw), qpos[self._quat_idx]))
+        return SimState(qpos, jnp.zeros(self.mj_model.nv, jnp.float32))
+
+    def state_noise(self, key: Array, state: SimState) -> SimState:
+        """Configuration noise 0.005·N(0, 1) on qpos, the cube's quaternion kept unit length."""
+        qpos = state.qpos + 0.005 * jax.random.normal(key, state.qpos.shape, state.qpos.dtype)
+        quat = qpos[..., self._quat_idx]
+        quat = quat / jnp.linalg.norm(quat, axis=-1, keepdims=True)
+        return SimState(qpos.at[..., self._quat_idx].set(quat), state.qvel)
+
+    # Domain randomisation --------------------------------------------------
+
+    def randomize_params(self, key: Array) -> ModelParams:
+        """Scale every geom's sliding friction by its own draw from U[0.5, 2].
+
+        Torsional and rolling friction (columns 1 and 2) keep their nominal values.
+        """
+        friction = self.nominal_params()["geom_friction"]
+        scale = jax.random.uniform(key, (friction.shape[0],), minval=0.5, maxval=2.0)
+        return {"geom_friction": friction.at[:, 0].multiply(scale)}
