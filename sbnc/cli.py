@@ -17,6 +17,7 @@ from typing import Any
 with contextlib.redirect_stdout(io.StringIO()):
     import mujoco.mjx  # noqa: F401
 
+from sbnc.backends import BACKEND_NAMES
 from sbnc.planners import PLANNER_NAMES
 from sbnc.tasks import TASK_NAMES
 
@@ -103,6 +104,8 @@ def add_plan_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--samples", type=positive_int, default=None,
                    help="samples N per iteration (the task's tuned value if omitted)")
     p.add_argument("--seed", type=int, default=0, help="PRNG seed")
+    p.add_argument("--backend", choices=BACKEND_NAMES, default=None,
+                   help="rollout engine (default auto: MJX with a GPU, MuJoCo's C engine without)")
     p.add_argument("--mode", choices=("plan", "mpc"), default="plan",
                    help="plan: open-loop from s0; mpc: replan every control step")
     p.add_argument("--mpc-steps", type=positive_int, default=20,
@@ -119,6 +122,7 @@ def run_plan(args: argparse.Namespace) -> int:
     import numpy as np
     from tqdm.auto import trange
 
+    from sbnc.backends import get_backend
     from sbnc.planners import make_planner
     from sbnc.tasks import get_task
 
@@ -126,6 +130,7 @@ def run_plan(args: argparse.Namespace) -> int:
         print("sbnc plan: --trace/--plot-trace need --planner sbnc", file=sys.stderr)
         return 2
     task = get_task(args.task)
+    backend = get_backend(args.backend) if args.backend else None
     overrides: dict[str, Any] = {}
     if args.theta0 is not None:
         overrides["noise_level"] = args.theta0
@@ -142,10 +147,11 @@ def run_plan(args: argparse.Namespace) -> int:
         "config": planner.config_dict(),
         "device": device_description(),
     }
+    payload["backend"] = planner.init(task, backend=backend).backend.name
     start = time.perf_counter()
     if args.mode == "mpc":
         result = planner.mpc(task, key=key, steps=args.mpc_steps, iterations=args.iterations,
-                             progress=True)
+                             backend=backend, progress=True)
         payload.update(
             dynamics_evaluations=int(result.dynamics_evaluations),
             cost_history=np.asarray(result.plan_costs).tolist(),
@@ -158,7 +164,7 @@ def run_plan(args: argparse.Namespace) -> int:
     else:
         # The same computation as Planner.plan for one state (key split the same way),
         # stepped from Python so the bar can follow each iteration.
-        state = planner.init(task, None, jax.random.split(key, 1)[0])
+        state = planner.init(task, None, jax.random.split(key, 1)[0], backend=backend)
         step = jax.jit(planner.step)
         history = np.empty(args.iterations)
         for i in trange(args.iterations, desc=f"{args.planner} on {args.task}"):
@@ -201,6 +207,9 @@ def run_plan(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The ``sbnc`` parser with every subcommand."""
+    from sbnc.experiments.table1 import add_table1_parser
+
     parser = OneLineErrorParser(
         prog="sbnc",
         description="Sampling-based predictive control with search-based noise control.",
@@ -209,6 +218,7 @@ def build_parser() -> argparse.ArgumentParser:
         dest="command", required=True, metavar="COMMAND", parser_class=OneLineErrorParser
     )
     add_plan_parser(sub)
+    add_table1_parser(sub)
     return parser
 
 

@@ -291,6 +291,7 @@ class Planner:
         params_batch: ModelParams | None = None,
         backend: Any = None,
         noise_level_batch: Array | None = None,
+        keys: Array | None = None,
     ) -> PlanResult:
         """Plan a batch of initial states in one jitted call.
 
@@ -304,6 +305,8 @@ class Planner:
             backend: rollout backend; default MJX.
             noise_level_batch: a noise level per state, (B,), replacing the configured
                 one (Table I sweeps theta0 this way in one compiled call).
+            keys: one PRNG key per state, (B, 2), used instead of splitting ``key``
+                (e.g. the same seed's key for every theta0 of a sweep).
 
         Returns:
             A :class:`PlanResult` with batch axis B.
@@ -321,7 +324,8 @@ class Planner:
             )
         if noise_level_batch is None:
             noise_level_batch = jnp.full((batch,), self.noise_level, jnp.float32)
-        keys = jax.random.split(jax.random.PRNGKey(0) if key is None else key, batch)
+        if keys is None:
+            keys = jax.random.split(jax.random.PRNGKey(0) if key is None else key, batch)
         backend = MJXBackend() if backend is None else backend
         return _plan_batch(self.with_budget(iterations), task, backend, iterations, s0_batch,
                            x0_batch, keys, params_batch, noise_level_batch)

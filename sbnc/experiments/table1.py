@@ -1,0 +1,259 @@
+"""Experiment 1: Table I, Fig. 3 and Fig. 4 — every planner under a theta0 sweep.
+
+Every planner plans from the same initial state for the same number of SBPC
+iterations at equal samples and horizon; its initial noise level is set to theta0
+(the baselines' sigma, sigma0 or first sigma; SBNC's root theta). All theta0 x seed
+runs of one planner are one batched, jitted ``plan`` call.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+PLANNER_COLUMNS: dict[str, str] = {
+    "dial": "DIAL", "mbd": "MBD", "mppi": "MPPI", "ps": "PS", "sbnc": "SBNC",
+}
+NOMINAL_THETA0 = 0.3
+
+
+@dataclass(frozen=True)
+class Table1Config:
+    """What one Table I run does (the presets fill it; flags override).
+
+    Attributes:
+        task: task name.
+        thetas: the theta0 sweep.
+        seeds: runs per (planner, theta0), seeds 0 ... seeds-1.
+        iterations: SBPC iterations per run (the paper: 100).
+        samples: N per iteration (None: the task's tuned value).
+        planners: planner names, in table order.
+        backend: rollout backend name.
+    """
+
+    task: str = "cube"
+    thetas: tuple[float, ...] = (0.075, 0.15, 0.3, 0.6, 1.2)
+    seeds: int = 5
+    iterations: int = 100
+    samples: int | None = None
+    planners: tuple[str, ...] = tuple(PLANNER_COLUMNS)
+    backend: str = "auto"
+
+
+PRESETS: dict[str, Table1Config] = {
+    # 2 CPU cores, under 10 minutes: the crane, two seeds, 32 samples.
+    "quick": Table1Config(task="crane", seeds=2, samples=32),
+    # The paper's sweep, for the GPU.
+    "paper": Table1Config(seeds=5),
+}
+
+
+def git_commit() -> str:
+    """The checkout's commit hash, or "unknown" outside a git checkout."""
+    try:
+        out = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
+                             check=True, cwd=Path(__file__).resolve().parent)
+        return out.stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def run_sweep(config: Table1Config, progress: bool = True) -> dict[str, Any]:
+    """Plan every (planner, theta0, seed) and return the raw numbers.
+
+    Returns:
+        A dict with ``final`` (planner -> [theta][seed] final cost), ``history``
+        (planner -> [theta][seed][iteration]), ``configs`` and, for SBNC, the search
+        trace of the nominal-theta0 (or first) run with seed 0 under ``trace``.
+    """
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+    from tqdm.auto import tqdm
+
+    from sbnc.backends import get_backend
+    from sbnc.planners import make_planner
+    from sbnc.tasks import get_task
+
+    task = get_task(config.task)
+    backend = get_backend(config.backend)
+    thetas, seeds = list(config.thetas), config.seeds
+    batch = len(thetas) * seeds
+    # Run b = (theta index, seed): all runs start from the same nominal state.
+    s0 = jax.tree.map(lambda a: jnp.broadcast_to(a, (batch, *a.shape)), task.initial_state())
+    levels = jnp.repeat(jnp.asarray(thetas, jnp.float32), seeds)
+    trace_theta = thetas.index(NOMINAL_THETA0) if NOMINAL_THETA0 in thetas else 0
+    out: dict[str, Any] = {"final": {}, "history": {}, "configs": {}, "wall_s": {}}
+    bar = tqdm(config.planners, desc=f"table1 {config.task}", disable=not progress)
+    for name in bar:
+        bar.set_postfix_str(name)
+        overrides = {} if config.samples is None else {"num_samples": config.samples}
+        planner = make_planner(name, config.task, **overrides)
+        keys = jax.vmap(lambda s: jax.random.fold_in(jax.random.PRNGKey(s), 0))(
+            jnp.tile(jnp.arange(seeds), len(thetas))
+        )
+        start = time.perf_counter()
+        result = planner.plan(task, s0, key=None, iterations=config.iterations,
+                              backend=backend, noise_level_batch=levels, keys=keys)
+        history = np.asarray(result.cost_history).reshape(len(thetas), seeds, -1)
+        out["wall_s"][name] = time.perf_counter() - start
+        out["final"][name] = history[:, :, -1].tolist()
+        out["history"][name] = history.tolist()
+        out["configs"][name] = planner.with_budget(config.iterations).config_dict()
+        out["dynamics_evaluations"] = int(result.dynamics_evaluations[0])
+        if name == "sbnc":
+            from sbnc.trace import search_trace
+
+            index = trace_theta * seeds
+            out["trace"] = search_trace(jax.tree.map(lambda a, i=index: a[i], result.final))
+            out["trace_theta0"] = thetas[trace_theta]
+    return out
+
+
+def summarise(raw: dict[str, Any], thetas: list[float]) -> list[dict[str, Any]]:
+    """Table rows: mean and std over seeds per theta0, then an ``Average`` row.
+
+    The Average row holds the mean over theta0 of the per-theta0 means, and as its
+    ``_std`` the standard deviation of those means across theta0 — the spread the
+    paper compares (robustness to the initial noise level).
+    """
+    import numpy as np
+
+    rows: list[dict[str, Any]] = []
+    for i, theta in enumerate(thetas):
+        row: dict[str, Any] = {"theta0": theta}
+        for name, finals in raw["final"].items():
+            col = PLANNER_COLUMNS[name]
+            row[col] = float(np.mean(finals[i]))
+            row[f"{col}_std"] = float(np.std(finals[i]))
+        rows.append(row)
+    average: dict[str, Any] = {"theta0": "Average"}
+    for name in raw["final"]:
+        col = PLANNER_COLUMNS[name]
+        means = [r[col] for r in rows]
+        average[col] = float(np.mean(means))
+        average[f"{col}_std"] = float(np.std(means))
+    rows.append(average)
+    return rows
+
+
+def write_outputs(out_dir: Path, config: Table1Config, raw: dict[str, Any],
+                  rows: list[dict[str, Any]], meta: dict[str, Any]) -> list[Path]:
+    """Write table1.md/.csv, fig3.png, fig4_theta.png, fig4_psi.png and results.json."""
+    import numpy as np
+
+    from sbnc.cli import write_json
+    from sbnc.plotting import plot_cost_curves
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    cols = [PLANNER_COLUMNS[n] for n in raw["final"]]
+    written = []
+
+    csv_path = out_dir / "table1.csv"
+    with csv_path.open("w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=["theta0", *cols, *[f"{c}_std" for c in cols]])
+        writer.writeheader()
+        writer.writerows(rows)
+    written.append(csv_path)
+
+    md = [f"Cost-to-go after {config.iterations} calls with varying theta0 "
+          f"({config.task}, mean ± std over {config.seeds} seeds; Average: mean ± std "
+          "of the per-theta0 means).", "", "| θ0 | " + " | ".join(cols) + " |",
+          "|---|" + "---|" * len(cols)]
+    for row in rows:
+        label = row["theta0"] if isinstance(row["theta0"], str) else f"{row['theta0']:g}"
+        best = min(row[c] for c in cols)
+        cells = []
+        for c in cols:
+            cell = f"{row[c]:.4g} ± {row[c + '_std']:.2g}"
+            cells.append(f"**{cell}**" if row[c] == best else cell)
+        md.append(f"| {label} | " + " | ".join(cells) + " |")
+    md_path = out_dir / "table1.md"
+    md_path.write_text("\n".join(md) + "\n")
+    written.append(md_path)
+
+    thetas = list(config.thetas)
+    nominal = thetas.index(NOMINAL_THETA0) if NOMINAL_THETA0 in thetas else 0
+    fig3 = out_dir / "fig3.png"
+    plot_cost_curves(
+        {PLANNER_COLUMNS[n]: np.asarray(h)[nominal] for n, h in raw["history"].items()},
+        fig3, title=f"{config.task}, θ0 = {thetas[nominal]:g} (mean ± std over seeds)",
+        log_y=True,
+    )
+    written.append(fig3)
+
+    if "trace" in raw:
+        from sbnc.trace import plot_search_trace
+
+        for param in ("theta", "psi"):
+            path = out_dir / f"fig4_{param}.png"
+            plot_search_trace(raw["trace"], path, params=(param,))
+            written.append(path)
+
+    results = out_dir / "results.json"
+    write_json(results, {**meta, "config": {**config.__dict__}, "table": rows, **raw})
+    written.append(results)
+    return written
+
+
+def add_table1_parser(sub: argparse._SubParsersAction) -> None:
+    """Register ``sbnc table1``."""
+    from sbnc.backends import BACKEND_NAMES
+    from sbnc.cli import positive_float, positive_int
+    from sbnc.planners import PLANNER_NAMES
+    from sbnc.tasks import TASK_NAMES
+
+    p = sub.add_parser(
+        "table1",
+        help="Experiment 1: Table I, Fig. 3 and Fig. 4 (theta0 sweep over every planner)",
+        description="Plan with every planner from the same initial state under a theta0 "
+        "sweep and write table1.md/.csv, fig3.png, fig4_theta.png, fig4_psi.png and "
+        "results.json. A preset fills the defaults; flags override it.",
+    )
+    p.add_argument("--preset", choices=tuple(PRESETS), default=None,
+                   help="quick: crane, 2 CPU cores, < 10 min; paper: the full sweep (GPU)")
+    p.add_argument("--task", choices=TASK_NAMES, default=None)
+    p.add_argument("--thetas", nargs="+", type=positive_float, default=None, help="theta0 sweep")
+    p.add_argument("--seeds", type=positive_int, default=None, help="seeds per theta0")
+    p.add_argument("--iterations", type=positive_int, default=None, help="SBPC iterations")
+    p.add_argument("--samples", type=positive_int, default=None, help="samples N")
+    p.add_argument("--planners", nargs="+", choices=PLANNER_NAMES, default=None)
+    p.add_argument("--backend", choices=BACKEND_NAMES, default=None)
+    p.add_argument("--out", default=None, help="output folder (default results/table1-TASK)")
+    p.set_defaults(func=run_table1_command)
+
+
+def run_table1_command(args: argparse.Namespace) -> int:
+    """Run ``sbnc table1`` from parsed arguments."""
+    from sbnc.cli import device_description
+
+    config = PRESETS[args.preset] if args.preset else Table1Config()
+    for field in ("task", "seeds", "iterations", "samples", "backend"):
+        value = getattr(args, field)
+        if value is not None:
+            config = replace(config, **{field: value})
+    if args.thetas is not None:
+        config = replace(config, thetas=tuple(args.thetas))
+    if args.planners is not None:
+        config = replace(config, planners=tuple(dict.fromkeys(args.planners)))
+    out_dir = Path(args.out or f"results/table1-{config.task}")
+    start = time.perf_counter()
+    raw = run_sweep(config)
+    meta = {
+        "command": " ".join(["sbnc", *sys.argv[1:]]) if sys.argv else "sbnc table1",
+        "commit": git_commit(),
+        "device": device_description(),
+        "seeds": list(range(config.seeds)),
+        "total_wall_s": time.perf_counter() - start,
+    }
+    rows = summarise(raw, list(config.thetas))
+    written = write_outputs(out_dir, config, raw, rows, meta)
+    print((out_dir / "table1.md").read_text())
+    print("wrote " + ", ".join(str(p) for p in written))
+    return 0
