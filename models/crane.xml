@@ -16,7 +16,9 @@
 
   <default>
     <joint damping="1e-4"/>
-    <!-- The crane's own geoms never collide: only the payload can touch the floor. -->
+    <!-- Nothing collides; the floor is only drawn. Floor contacts of the thin, light capsule
+         blew up its spin under the one-iteration solver, and a contact-free model spares
+         every MJX rollout its collision pass. -->
     <geom contype="0" conaffinity="0"/>
   </default>
 
@@ -28,7 +30,7 @@
 
   <worldbody>
     <light pos="0 1 4" dir="0 0 -1" directional="true"/>
-    <geom name="floor" type="plane" size="5 5 0.1" material="grid" conaffinity="1"/>
+    <geom name="floor" type="plane" size="5 5 0.1" material="grid"/>
 
     <body name="base" pos="0 0 0.3">
       <geom name="base" type="box" size="0.2 0.2 0.05" rgba="0.3 0.3 0.3 1"/>
@@ -53,7 +55,7 @@
     <body name="payload" pos="0 2.44 0.3">
       <!-- A free joint declared as a joint, so that the default damping applies to it. -->
       <joint name="payload" type="free"/>
-      <geom name="payload" type="capsule" size="0.01 0.15" contype="1" rgba="0.55 0.55 0.55 1"/>
+      <geom name="payload" type="capsule" size="0.01 0.15" rgba="0.55 0.55 0.55 1"/>
       <site name="payload_top" pos="0 0 0.15" size="0.012" rgba="0.2 0.2 0.2 1"/>
       <site name="payload_end" pos="0 0 -0.15" size="0.012" rgba="0.8 0.2 0.2 1"/>
     </body>

@@ -115,6 +115,13 @@ class Task:
         """Terminal cost d(s) of the last state."""
         raise NotImplementedError
 
+    def goal_error(self, qpos: Array, qvel: Array, sensordata: Array) -> Array:
+        """A task-specific distance to the goal, for reports (e.g. the crane's payload error).
+
+        The default is the square root of the terminal cost.
+        """
+        return jnp.sqrt(jnp.maximum(self.terminal_cost(qpos, qvel, sensordata), 0.0))
+
     def trajectory_cost(self, traj: Trajectory) -> Array:
         """Cost-to-go J(s0, x) = dt * sum_k c(s_k, u_k) + d(s_H) of one rollout.
 

@@ -34,10 +34,10 @@ CABLE_RANGE = (0.3, 1.5)
 SWING_RANGE = (-0.3, 0.3)
 """Payload swing angles (rad) about the two horizontal axes."""
 FLOOR_CLEARANCE = 0.05
-"""Least height (m) of the payload end above the floor, so that no start is in contact."""
+"""Least height (m) of the payload end above the (drawn, non-colliding) floor at the start."""
 NUM_CANDIDATES = 64
-"""Candidate starts drawn per sample. About 45% fall in the distance range, so all 64 miss
-with probability ~1e-17; that case falls back to the keyframe (itself in range)."""
+"""Candidate starts drawn per sample. About 43% are valid (most misses start too far or below
+the floor), so all 64 miss with probability ~1e-16; then the keyframe (itself in range) is used."""
 
 
 def _rotate(axis: Array, angle: Array, v: Array) -> Array:
@@ -82,11 +82,13 @@ class Crane(Task):
 
     Horizon: the default 8 knots x 20 steps x 0.01 s = 1.6 s. The slowest mode is the slew
     servo (kp 10 on a ~2.7 kg m^2 boom: natural frequency ~1.9 rad/s), and a start may need
-    ~0.7 rad of slew; the payload's pendulum period is ~1.4-2.6 s for the sampled cable
-    lengths. Open-loop CEM (256 samples, 100 iterations, plain MuJoCo) from starts 1.4-1.5 m
-    from the target that need the most slew brought the payload end to a median 0.09 m
-    (1.0 s horizon: 0.49 m; 1.6 s: 0.09 m; 2.0 s: 0.06 m, so 2.0 s buys little over 1.6 s
-    at 25% more rollout cost), which is why 1.6 s is the default.
+    up to ~1 rad of slew; the payload's pendulum period is ~1.4-2.6 s over the sampled cable
+    lengths. Measured with open-loop CEM (512 samples, 16 elites, 200 iterations, MuJoCo C)
+    from eight starts 1.4-1.5 m from the target (four needing the most slew, four random),
+    the median distance of the payload end to the target at the end of the best plan was
+    0.17 / 0.07 m (hard / random starts) for a 1.2 s horizon, 0.07 / 0.025 m for 1.6 s and
+    0.044 / 0.011 m for 2.0 s. 1.6 s already brings a 1.5 m start to within a few cm; 2.0 s
+    gains little more for 25% more simulation per rollout.
 
     Costs read the two sensors only: ``sensordata[0:3]`` is the payload end's position
     relative to the target and ``sensordata[3:6]`` its linear velocity.
@@ -169,6 +171,11 @@ class Crane(Task):
         del qpos, qvel
         return self._cost(sensordata)
 
+    def goal_error(self, qpos: Array, qvel: Array, sensordata: Array) -> Array:
+        """Distance (m) of the payload's lower end from the target."""
+        del qpos, qvel
+        return jnp.linalg.norm(sensordata[..., :3], axis=-1)
+
     # Controls --------------------------------------------------------------
 
     def nominal_controls(self) -> Array:
@@ -211,9 +218,10 @@ class Crane(Task):
             The payload body's position (3,), quaternion (4,) and lower end's position (3,).
         """
         half_x, half_y = 0.5 * swing_x, 0.5 * swing_y
+        zero = jnp.zeros_like(half_x)
         quat = _quat_mul(
-            jnp.stack([jnp.cos(half_y), 0.0 * half_y, jnp.sin(half_y), 0.0 * half_y]),
-            jnp.stack([jnp.cos(half_x), jnp.sin(half_x), 0.0 * half_x, 0.0 * half_x]),
+            jnp.stack([jnp.cos(half_y), zero, jnp.sin(half_y), zero]),
+            jnp.stack([jnp.cos(half_x), jnp.sin(half_x), zero, zero]),
         )
         rot = _quat_to_mat(quat)
         # The body's z axis points from the payload up the cable to the tip.
@@ -235,7 +243,7 @@ class Crane(Task):
         Returns:
             The state; velocities are zero.
         """
-        keys = jax.random.split(key, 5)
+        keys = jax.random.split(key, 4)
         n = (NUM_CANDIDATES,)
         slew = jax.random.uniform(keys[0], n, minval=SLEW_RANGE[0], maxval=SLEW_RANGE[1])
         luff = jax.random.uniform(keys[1], n, minval=LUFF_RANGE[0], maxval=LUFF_RANGE[1])
