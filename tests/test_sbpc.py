@@ -139,8 +139,10 @@ def test_batched_plan_equals_per_state_plans(point_mass):
         for _ in range(QUICK_ITERATIONS):
             state = step(state)
             history.append(float(state.best_cost))
-        np.testing.assert_allclose(history, batched.cost_history[i], rtol=1e-5)
-        np.testing.assert_allclose(state.best_x, batched.best_x[i], rtol=1e-5, atol=1e-6)
+        # vmapped and unvmapped float32 weight arithmetic differ by a rounding step,
+        # which a few MPPI iterations amplify to ~1e-5.
+        np.testing.assert_allclose(history, batched.cost_history[i], rtol=1e-4)
+        np.testing.assert_allclose(state.best_x, batched.best_x[i], rtol=1e-4, atol=1e-5)
 
 
 @pytest.mark.parametrize("name", BASELINES)

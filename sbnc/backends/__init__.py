@@ -1,25 +1,46 @@
 """Rollout backends: (model parameters, s0, controls) -> trajectories.
 
 Every backend returns the same :class:`~sbnc.tasks.Trajectory` arrays, so planners
-and costs never depend on the engine that produced them.
+and costs never depend on the engine that produced them. ``mjx`` runs MuJoCo MJX inside
+the jitted program (the choice on an accelerator); ``c`` runs MuJoCo's C engine on the
+host's cores through a callback (the choice on a CPU, where it is faster and where
+vmapped MJX rollouts of contact-rich models can deadlock XLA's CPU runtime).
 """
 
 from __future__ import annotations
 
+import jax
+
+from sbnc.backends.c import CBackend
 from sbnc.backends.mjx import MJXBackend
 
-BACKEND_NAMES: tuple[str, ...] = ("mjx",)
+Backend = MJXBackend | CBackend
+
+BACKEND_NAMES: tuple[str, ...] = ("auto", "mjx", "c")
 
 
-def get_backend(name: str = "mjx") -> MJXBackend:
+def get_backend(name: str = "auto") -> Backend:
     """Return a rollout backend by name.
+
+    Args:
+        name: ``"mjx"``, ``"c"``, or ``"auto"``: MJX when JAX's default device is an
+            accelerator (GPU or TPU), else the C engine.
 
     Raises:
         ValueError: for an unknown name; the message lists the valid ones.
     """
+    if name == "auto":
+        name = "c" if jax.default_backend() == "cpu" else "mjx"
     if name == "mjx":
         return MJXBackend()
+    if name == "c":
+        return CBackend()
     raise ValueError(f"unknown backend {name!r}; choose one of: {', '.join(BACKEND_NAMES)}")
 
 
-__all__ = ["BACKEND_NAMES", "MJXBackend", "get_backend"]
+def default_backend() -> Backend:
+    """The backend planners use when none is given: ``get_backend("auto")``."""
+    return get_backend("auto")
+
+
+__all__ = ["BACKEND_NAMES", "Backend", "CBackend", "MJXBackend", "default_backend", "get_backend"]

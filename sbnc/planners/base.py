@@ -19,7 +19,7 @@ import jax
 import jax.numpy as jnp
 from tqdm.auto import tqdm
 
-from sbnc.backends import MJXBackend
+from sbnc.backends import default_backend
 from sbnc.tasks.base import ModelParams, SimState, Task
 
 Array = jax.Array
@@ -237,7 +237,7 @@ class Planner:
             key: PRNG key; default ``PRNGKey(0)``.
             s0: the initial state; default the task's nominal initial state.
             params: model parameters for the rollouts; default the nominal (f_sim) ones.
-            backend: rollout backend; default MJX.
+            backend: rollout backend; default auto (MJX with a GPU, else the C engine).
             noise_level: overrides the configured ``noise_level`` (may be traced).
         """
         x0 = task.nominal_controls() if x0 is None else task.clip_controls(jnp.asarray(x0))
@@ -255,7 +255,7 @@ class Planner:
             evaluations=jnp.zeros((), jnp.int32),
             extra=None,
             task=task,
-            backend=MJXBackend() if backend is None else backend,
+            backend=default_backend() if backend is None else backend,
         )
         return dataclasses.replace(state, extra=self.init_extra(state))
 
@@ -302,7 +302,7 @@ class Planner:
             key: PRNG key, split into one key per state; default ``PRNGKey(0)``.
             iterations: SBPC iterations per state (T >= 1).
             params_batch: model parameters per state (leading axis B); default nominal.
-            backend: rollout backend; default MJX.
+            backend: rollout backend; default auto (MJX with a GPU, else the C engine).
             noise_level_batch: a noise level per state, (B,), replacing the configured
                 one (Table I sweeps theta0 this way in one compiled call).
             keys: one PRNG key per state, (B, 2), used instead of splitting ``key``
@@ -326,7 +326,7 @@ class Planner:
             noise_level_batch = jnp.full((batch,), self.noise_level, jnp.float32)
         if keys is None:
             keys = jax.random.split(jax.random.PRNGKey(0) if key is None else key, batch)
-        backend = MJXBackend() if backend is None else backend
+        backend = default_backend() if backend is None else backend
         return _plan_batch(self.with_budget(iterations), task, backend, iterations, s0_batch,
                            x0_batch, keys, params_batch, noise_level_batch)
 
@@ -354,7 +354,7 @@ class Planner:
             x0: the first warm start; default the nominal plan.
             params: the planner's model (f_sim or identified f_real); default nominal.
             real_params: the executed model; default ``params``.
-            backend: rollout backend; default MJX.
+            backend: rollout backend; default auto (MJX with a GPU, else the C engine).
             progress: show a progress bar over control steps.
         """
         if not (isinstance(steps, int) and steps >= 1 and isinstance(iterations, int)
@@ -364,7 +364,7 @@ class Planner:
         x0 = task.nominal_controls() if x0 is None else x0
         params = task.nominal_params() if params is None else params
         real_params = params if real_params is None else real_params
-        backend = MJXBackend() if backend is None else backend
+        backend = default_backend() if backend is None else backend
         keys = jax.random.split(jax.random.PRNGKey(0) if key is None else key, steps)
         carry = (s0, x0, jnp.zeros((), jnp.int32))
         outs = []
@@ -411,8 +411,9 @@ def _plan_batch(planner, task, backend, iterations, s0, x0, keys, params, levels
     )
 
 
-def mpc_control_step(planner, task, backend, iterations, params, real_params, carry, key):
-    """One MPC control step: replan from the current state, apply the first knot.
+def mpc_control_step(planner, task, backend, iterations, params, real_params, carry, key,
+                     observed=None):
+    """One MPC control step: replan from the (observed) state, apply the first knot.
 
     Args:
         planner, task, backend: as in :meth:`Planner.mpc`.
@@ -421,13 +422,16 @@ def mpc_control_step(planner, task, backend, iterations, params, real_params, ca
         real_params: the executed model's parameters.
         carry: ``(state, warm_start, evaluations_so_far)``.
         key: PRNG key of this replan.
+        observed: the state estimate the planner plans from (default the true state;
+            e.g. a noisy estimate); the real model always steps the true state.
 
     Returns:
         The next carry and ``(state_vector, applied_knot, stage_cost, plan_cost,
         last_sensordata)`` of this step.
     """
     s, x, spent = carry
-    state = planner.init(task, x, key, s0=s, params=params, backend=backend)
+    state = planner.init(task, x, key, s0=s if observed is None else observed, params=params,
+                         backend=backend)
     state = jax.lax.fori_loop(0, iterations, lambda _, st: planner.step(st), state)
     u = state.best_x[0]
     traj = backend.rollout(
