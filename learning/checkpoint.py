@@ -1,0 +1,240 @@
+"""Checkpoints of pi_LM and the self-play run: atomic writes, validated reads.
+
+A checkpoint is one ``torch.save`` file holding a plain dictionary (read back with
+``weights_only=True``, so loading never runs pickled code):
+
+- ``format``/``format_version``: identify the file as an sbnc prior checkpoint;
+- ``task``, ``state_dim``, ``num_knots``, ``nu``, ``hidden``: what the prior is for;
+- ``model``: the :class:`~learning.prior.PriorNet` state dict (weights, normalisation
+  statistics, nominal plan and control bounds);
+- ``optimizer``: the Adam state dict (None for a prior saved outside training);
+- ``config``: the full self-play configuration, as JSON-compatible values;
+- ``sbnc_version``, ``git_commit``: the code that wrote it;
+- ``iteration``, ``metrics``: the learning iteration and its evaluation;
+- ``run_state``: what a resumed run needs beyond the weights (the l = 0 baseline, the
+  per-iteration history, the best iteration so far).
+
+Every file is written to a temporary file in its folder, flushed, fsynced and renamed
+over the target, so a reader sees either the previous complete file or the new one.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import os
+import subprocess
+import uuid
+from collections.abc import Callable
+from pathlib import Path
+from typing import IO, Any
+
+import torch
+
+import sbnc
+from learning.prior import Prior, PriorNet
+
+FORMAT = "sbnc-prior-checkpoint"
+FORMAT_VERSION = 1
+REQUIRED_KEYS = ("task", "state_dim", "num_knots", "nu", "hidden", "model", "iteration")
+
+
+class CheckpointError(ValueError):
+    """A checkpoint file that is missing, unreadable, or not one (truncated, foreign)."""
+
+
+class CheckpointMismatchError(CheckpointError):
+    """A valid checkpoint that does not fit what it is loaded for (task, sizes, config)."""
+
+
+def write_atomic(path: str | Path, write: Callable[[IO[bytes]], None]) -> None:
+    """Write a file so that it is either absent/old or complete, never partial.
+
+    Args:
+        path: the target file; its folder is created if needed.
+        write: writes the content to the binary file object it is given.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    # A unique dot-name in the same folder (so the rename is atomic); opened with "x" so
+    # the file gets the usual umask permissions, unlike tempfile's private 0600 files.
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.{uuid.uuid4().hex}.tmp")
+    try:
+        with open(tmp, "xb") as f:
+            write(f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+        raise
+    # The rename is durable only once the folder's entry is on disk too.
+    dir_fd = os.open(path.parent, os.O_RDONLY)
+    try:
+        os.fsync(dir_fd)
+    finally:
+        os.close(dir_fd)
+
+
+def git_commit() -> str | None:
+    """The commit of the source tree this package runs from, or None outside git."""
+    try:
+        out = subprocess.run(
+            ["git", "rev-parse", "HEAD"],
+            cwd=Path(__file__).resolve().parent,
+            capture_output=True,
+            text=True,
+            timeout=10,
+            check=True,
+        )
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return out.stdout.strip() or None
+
+
+def make_checkpoint(
+    prior: Prior,
+    iteration: int,
+    optimizer: torch.optim.Optimizer | None = None,
+    config: dict[str, Any] | None = None,
+    metrics: dict[str, Any] | None = None,
+    run_state: dict[str, Any] | None = None,
+) -> dict[str, Any]:
+    """The checkpoint dictionary of a prior (and, in training, its optimiser and run).
+
+    Args:
+        prior: the prior.
+        iteration: learning iteration l (0 for the untrained prior).
+        optimizer: the optimiser whose state to keep, if any.
+        config: the run configuration (JSON-compatible values).
+        metrics: this iteration's evaluation.
+        run_state: what a resumed run needs beyond the weights.
+    """
+    net = prior.net
+    return {
+        "format": FORMAT,
+        "format_version": FORMAT_VERSION,
+        "task": prior.task_name,
+        "state_dim": net.state_dim,
+        "num_knots": net.num_knots,
+        "nu": net.nu,
+        "hidden": list(net.hidden),
+        # Tensors are stored on the CPU so that a GPU run's checkpoint loads anywhere.
+        "model": {k: v.detach().cpu() for k, v in net.state_dict().items()},
+        "optimizer": None if optimizer is None else _to_cpu(optimizer.state_dict()),
+        "config": config or {},
+        "sbnc_version": sbnc.__version__,
+        "git_commit": git_commit(),
+        "iteration": int(iteration),
+        "metrics": metrics or {},
+        "run_state": run_state or {},
+    }
+
+
+def _to_cpu(tree: Any) -> Any:
+    if isinstance(tree, torch.Tensor):
+        return tree.detach().cpu()
+    if isinstance(tree, dict):
+        return {k: _to_cpu(v) for k, v in tree.items()}
+    if isinstance(tree, list | tuple):
+        return type(tree)(_to_cpu(v) for v in tree)
+    return tree
+
+
+def save_checkpoint(path: str | Path, checkpoint: dict[str, Any]) -> None:
+    """Write a checkpoint dictionary atomically (see :func:`write_atomic`)."""
+    buffer = io.BytesIO()
+    torch.save(checkpoint, buffer)
+    write_atomic(path, lambda f: f.write(buffer.getbuffer()))
+
+
+def read_checkpoint(path: str | Path) -> dict[str, Any]:
+    """Read and structurally validate a checkpoint file.
+
+    Raises:
+        CheckpointError: if the file is missing, truncated, not a torch file, or a
+            torch file that is not an sbnc prior checkpoint.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"no checkpoint file at {path}")
+    try:
+        checkpoint = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as err:  # torch reports damage as RuntimeError, EOFError, pickle errors...
+        detail = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+        raise CheckpointError(
+            f"{path} is not a readable checkpoint (truncated or not a checkpoint file): {detail}"
+        ) from None
+    if not isinstance(checkpoint, dict) or checkpoint.get("format") != FORMAT:
+        raise CheckpointError(f"{path} is not an sbnc prior checkpoint")
+    if checkpoint.get("format_version") != FORMAT_VERSION:
+        raise CheckpointError(
+            f"{path} has checkpoint format version {checkpoint.get('format_version')!r}; "
+            f"this code reads version {FORMAT_VERSION}"
+        )
+    missing = [k for k in REQUIRED_KEYS if k not in checkpoint]
+    if missing:
+        raise CheckpointError(f"{path} lacks checkpoint fields: {', '.join(missing)}")
+    return checkpoint
+
+
+def check_compatible(checkpoint: dict[str, Any], path: str | Path, task: Any) -> None:
+    """Raise :class:`CheckpointMismatchError` unless ``checkpoint`` fits ``task``.
+
+    Args:
+        checkpoint: a dictionary from :func:`read_checkpoint`.
+        path: its file, for the message.
+        task: the :class:`~sbnc.tasks.Task` whose name, state size, K and m must match.
+    """
+    if checkpoint["task"] != task.name:
+        raise CheckpointMismatchError(
+            f"{path} is a checkpoint for task {checkpoint['task']!r}, not {task.name!r}"
+        )
+    problems = [
+        f"{field} {checkpoint[field]} (checkpoint) vs {want} (task)"
+        for field, want in (("state_dim", task.state_dim), ("num_knots", task.num_knots),
+                            ("nu", task.nu))
+        if checkpoint[field] != want
+    ]
+    if problems:
+        raise CheckpointMismatchError(
+            f"{path} does not match task {task.name!r}: {'; '.join(problems)}"
+        )
+
+
+def prior_from_checkpoint(
+    checkpoint: dict[str, Any], path: str | Path, device: torch.device | str = "cpu"
+) -> Prior:
+    """Rebuild the prior a checkpoint holds.
+
+    Raises:
+        CheckpointError: if the stored weights do not fit the stored sizes.
+    """
+    net = PriorNet(checkpoint["state_dim"], checkpoint["num_knots"], checkpoint["nu"],
+                   checkpoint["hidden"])
+    try:
+        net.load_state_dict(checkpoint["model"])
+    except (RuntimeError, KeyError, TypeError) as err:
+        first = str(err).strip().splitlines()[0]
+        raise CheckpointError(f"{path} holds weights that do not fit its sizes: {first}") from None
+    return Prior(checkpoint["task"], net, device)
+
+
+def load_prior(path: str | Path, task: Any = None, device: torch.device | str = "cpu") -> Prior:
+    """Load pi_LM from a checkpoint (any iteration's file, ``latest.pt`` or ``best.pt``).
+
+    Args:
+        path: the checkpoint file.
+        task: if given, a :class:`~sbnc.tasks.Task` the prior must fit (name, state
+            size, K, m); the error names what differs.
+        device: torch device to run the prior on.
+
+    Raises:
+        CheckpointError: (a ValueError) for a missing, truncated or foreign file;
+            :class:`CheckpointMismatchError` if it is for another task or other sizes.
+    """
+    checkpoint = read_checkpoint(path)
+    if task is not None:
+        check_compatible(checkpoint, path, task)
+    return prior_from_checkpoint(checkpoint, path, device)

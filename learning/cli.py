@@ -1,0 +1,110 @@
+"""``sbnc selfplay``: train the learned prior pi_LM by self-play (eq. (11)-(13)).
+
+Only argparse is imported here; PyTorch, JAX and the training code load when the
+command runs, so ``sbnc --help`` stays fast.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from typing import Any
+
+# Command-line option -> SelfPlayConfig field, for the options that override a preset.
+_OVERRIDES: dict[str, str] = {
+    "task": "task",
+    "planner": "planner",
+    "iterations": "learning_iterations",
+    "states": "states_per_iteration",
+    "planner_iterations": "planner_iterations",
+    "samples": "num_samples",
+    "theta0": "noise_level",
+    "batch_size": "batch_size",
+    "eval_states": "eval_states",
+    "epochs": "max_epochs",
+    "seed": "seed",
+    "backend": "backend",
+    "aggregate": "aggregate",
+}
+
+
+def add_selfplay_parser(sub: argparse._SubParsersAction) -> None:
+    """Add the ``selfplay`` subcommand to the ``sbnc`` parser's subparsers."""
+    from learning.config import PRESETS
+    from sbnc.backends import BACKEND_NAMES
+    from sbnc.cli import positive_float, positive_int
+    from sbnc.planners import PLANNER_NAMES
+    from sbnc.tasks import TASK_NAMES
+
+    p = sub.add_parser(
+        "selfplay",
+        help="train the learned prior pi_LM by self-play",
+        description="Self-play (eq. (11)-(13)): plan N_D states drawn from rho with the planner "
+        "warm-started from the current prior under f_sim, regress the prior onto the plans, "
+        "evaluate on held-out states, checkpoint; repeat N_l times. Writes checkpoints "
+        "(OUT/checkpoints: iter_NNN.pt, latest.pt, best.pt), datasets (OUT/datasets), "
+        "TensorBoard logs (OUT/tb) and OUT/summary.json. Options left out take the preset's "
+        "value.",
+    )
+    p.add_argument("--task", default="crane", choices=TASK_NAMES, help="task name (crane)")
+    p.add_argument("--preset", default="quick", choices=tuple(PRESETS),
+                   help="quick: 2 CPU cores, < 10 min; paper: one GPU, N_D = 2048, N_l = 8")
+    p.add_argument("--out", required=True, help="run folder, e.g. runs/crane")
+    p.add_argument("--resume", action="store_true",
+                   help="continue the run in --out from its latest checkpoint (starts fresh "
+                   "if it has none); the configuration must match, except --iterations")
+    p.add_argument("--iterations", type=positive_int, default=None,
+                   help="learning iterations N_l")
+    p.add_argument("--states", type=positive_int, default=None,
+                   help="states N_D planned per learning iteration")
+    p.add_argument("--planner-iterations", type=positive_int, default=None,
+                   help="SBPC iterations T per planned state")
+    p.add_argument("--planner", default=None, choices=PLANNER_NAMES,
+                   help="the planner pi_SBPC (sbnc)")
+    p.add_argument("--samples", type=positive_int, default=None, help="planner samples N")
+    p.add_argument("--theta0", type=positive_float, default=None,
+                   help="the planner's initial noise level (its tuned value if omitted)")
+    p.add_argument("--batch-size", type=positive_int, default=None,
+                   help="states per jitted plan call")
+    p.add_argument("--eval-states", type=positive_int, default=None,
+                   help="held-out states of the evaluation")
+    p.add_argument("--epochs", type=positive_int, default=None,
+                   help="most training epochs per learning iteration")
+    p.add_argument("--aggregate", default=None, action=argparse.BooleanOptionalAction,
+                   help="train on every dataset so far (default) or on the newest only")
+    p.add_argument("--seed", type=int, default=None, help="seed (>= 0) of every random stream")
+    p.add_argument("--backend", default=None, choices=BACKEND_NAMES,
+                   help="rollout backend (the planners' default if omitted)")
+    p.add_argument("--device", default=None,
+                   help="torch device of the prior (cuda if available, else cpu)")
+    p.add_argument("--json", dest="json_path", default=None,
+                   help="also write the run summary (config, metrics per iteration) here")
+    p.set_defaults(func=run_selfplay_command)
+
+
+def run_selfplay_command(args: argparse.Namespace) -> int:
+    """Run ``sbnc selfplay``; returns the exit code (bad input raises ValueError)."""
+    from learning.config import preset
+    from learning.selfplay import run_selfplay
+    from sbnc.cli import device_description, write_json
+
+    overrides: dict[str, Any] = {
+        field: getattr(args, option) for option, field in _OVERRIDES.items()
+        if getattr(args, option) is not None
+    }
+    config = preset(args.preset, **overrides)
+    start = time.perf_counter()
+    summary = run_selfplay(config, args.out, resume=args.resume, device=args.device)
+    wall = time.perf_counter() - start
+    first, last = summary["history"][0], summary["history"][-1]
+    print(f"selfplay {config.task}: {len(summary['history']) - 1} learning iterations in "
+          f"{args.out}; held-out prior cost {first['heldout/prior_cost']:.4g} -> "
+          f"{last['heldout/prior_cost']:.4g}, iterations to threshold "
+          f"{first['heldout/iterations_to_threshold']:.3g} -> "
+          f"{last['heldout/iterations_to_threshold']:.3g}; best iteration "
+          f"{summary['best_iteration']}; {wall:.1f} s")
+    if args.json_path:
+        write_json(args.json_path, {**summary, "wall_s": wall, "device": device_description(),
+                                    "preset": args.preset, "out": str(args.out)})
+        print(f"wrote {args.json_path}")
+    return 0

@@ -1,0 +1,117 @@
+"""Self-play run configuration and its presets: the one place the run's sizes are set.
+
+Only the standard library and the task/planner name tables are imported, so the command
+line can list presets without loading PyTorch.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass
+from typing import Any
+
+from sbnc.planners import PLANNER_NAMES
+from sbnc.tasks import TASK_NAMES
+
+
+@dataclass(frozen=True)
+class SelfPlayConfig:
+    """Everything that defines a self-play run (stored in every checkpoint).
+
+    Attributes:
+        task: task name.
+        planner: the SBPC planner pi_SBPC (SBNC in the paper).
+        num_samples: N of the planner; None for the task's tuned value.
+        noise_level: the planner's (initial) noise level; None for the tuned value.
+        planner_iterations: SBPC iterations T per planned state (data and evaluation).
+        learning_iterations: N_l.
+        states_per_iteration: N_D, states planned per learning iteration.
+        batch_size: states per jitted ``plan`` call.
+        eval_states: held-out states of the evaluation.
+        aggregate: train on every dataset so far (True) or on the newest only.
+        hidden: hidden layer widths of the MLP.
+        learning_rate: Adam's step size.
+        max_epochs: most passes over the training set per learning iteration.
+        train_batch_size: minibatch size of the regression.
+        patience: epochs without a validation improvement before stopping early.
+        val_fraction: share of each dataset held out for validation.
+        seed: the run's seed (>= 0); every random stream derives from it.
+        backend: rollout backend name; None for the planners' default.
+    """
+
+    task: str = "crane"
+    planner: str = "sbnc"
+    num_samples: int | None = None
+    noise_level: float | None = None
+    planner_iterations: int = 100
+    learning_iterations: int = 8
+    states_per_iteration: int = 2048
+    batch_size: int = 256
+    eval_states: int = 256
+    aggregate: bool = True
+    hidden: tuple[int, ...] = (256, 256)
+    learning_rate: float = 1e-3
+    max_epochs: int = 300
+    train_batch_size: int = 256
+    patience: int = 30
+    val_fraction: float = 0.1
+    seed: int = 0
+    backend: str | None = None
+
+    def __post_init__(self) -> None:
+        if self.task not in TASK_NAMES:
+            raise ValueError(f"unknown task {self.task!r}; choose one of: {', '.join(TASK_NAMES)}")
+        if self.planner not in PLANNER_NAMES:
+            raise ValueError(f"unknown planner {self.planner!r}; choose one of: "
+                             f"{', '.join(PLANNER_NAMES)}")
+        for name in ("planner_iterations", "learning_iterations", "batch_size", "eval_states",
+                     "max_epochs", "train_batch_size", "patience"):
+            value = getattr(self, name)
+            if not (isinstance(value, int) and value >= 1):
+                raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
+        if self.num_samples is not None and not self.num_samples >= 1:
+            raise ValueError(f"num_samples must be >= 1, got {self.num_samples}")
+        if not self.states_per_iteration >= 2:
+            raise ValueError("states_per_iteration must be >= 2 (a training and a validation "
+                             f"sample), got {self.states_per_iteration}")
+        if not 0.0 < self.val_fraction < 1.0:
+            raise ValueError(f"val_fraction must be in (0, 1), got {self.val_fraction}")
+        if not self.learning_rate > 0:
+            raise ValueError(f"learning_rate must be positive, got {self.learning_rate}")
+        if not (self.hidden and all(isinstance(h, int) and h >= 1 for h in self.hidden)):
+            raise ValueError(f"hidden must be positive layer widths, got {self.hidden!r}")
+        if not (isinstance(self.seed, int) and self.seed >= 0):
+            raise ValueError(f"seed must be an integer >= 0, got {self.seed!r}")
+
+    def to_dict(self) -> dict[str, Any]:
+        """The configuration as JSON-compatible values (tuples become lists)."""
+        return json.loads(json.dumps(dataclasses.asdict(self)))
+
+
+PRESETS: dict[str, SelfPlayConfig] = {
+    # Two CPU cores, well under 10 minutes end to end on the crane (about 4 minutes measured
+    # with MJX on the project's 2-core machine): few samples, iterations and states.
+    "quick": SelfPlayConfig(
+        num_samples=16, planner_iterations=20, learning_iterations=4, states_per_iteration=128,
+        batch_size=32, eval_states=32, hidden=(64, 64), max_epochs=300, train_batch_size=32,
+        patience=30,
+    ),
+    # One GPU: the paper's scale (thousands of states per iteration, N_l = 8).
+    "paper": SelfPlayConfig(
+        planner_iterations=100, learning_iterations=8, states_per_iteration=2048,
+        batch_size=512, eval_states=512, hidden=(256, 256), max_epochs=300,
+        train_batch_size=256, patience=30,
+    ),
+}
+
+
+def preset(name: str, **overrides: Any) -> SelfPlayConfig:
+    """A preset configuration with fields replaced (e.g. ``task="pendulum"``).
+
+    Raises:
+        ValueError: for an unknown preset name or an invalid field value.
+    """
+    if name not in PRESETS:
+        raise ValueError(f"unknown preset {name!r}; choose one of: {', '.join(PRESETS)}")
+    return dataclasses.replace(PRESETS[name], **overrides)

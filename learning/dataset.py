@@ -1,0 +1,152 @@
+"""Self-play datasets D^l of eq. (12): initial states and the plans SBPC+LM found for them.
+
+States are planned in chunks of a fixed batch size, one jitted ``plan`` call per chunk
+(the last chunk is padded, so every call has the same shape and compiles once). A
+dataset is saved as an ``.npz`` file together with the planner configuration and the
+run configuration that produced it, so that a run can be audited or re-trained.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from tqdm.auto import tqdm
+
+from learning.checkpoint import write_atomic
+from learning.prior import Prior, warm_start
+from sbnc.planners import Planner
+from sbnc.tasks import SimState, Task
+
+
+class Plans(NamedTuple):
+    """The outcome of planning a batch of states (host arrays).
+
+    Attributes:
+        best_x: best control knots per state, (B, K, m).
+        best_cost: their cost-to-go, (B,).
+        cost_history: best cost-to-go after each iteration, (B, T).
+    """
+
+    best_x: np.ndarray
+    best_cost: np.ndarray
+    cost_history: np.ndarray
+
+
+def plan_states(
+    planner: Planner,
+    task: Task,
+    prior: Prior | None,
+    s0: SimState,
+    key: jax.Array,
+    iterations: int,
+    batch_size: int,
+    backend: Any = None,
+    desc: str | None = None,
+) -> Plans:
+    """Plan every state with ``planner`` warm-started from ``prior``, chunk by chunk.
+
+    Args:
+        planner: the SBPC planner (pi_SBPC; with the prior it is pi_SBPC+LM).
+        task: the task.
+        prior: the warm-start source; None for the nominal plan.
+        s0: initial states, leading batch axis B.
+        key: PRNG key, split into one key per state.
+        iterations: SBPC iterations T per state.
+        batch_size: states per ``plan`` call.
+        backend: rollout backend; None for the planner's default.
+        desc: progress-bar label; None hides the bar.
+
+    Returns:
+        Host arrays with batch axis B.
+    """
+    total = s0.qpos.shape[0]
+    # One key per state, so a state's plan does not depend on the chunk it falls in.
+    keys = jax.random.split(key, total)
+    outputs = []
+    starts = range(0, total, batch_size)
+    for start in tqdm(starts, desc=desc, disable=desc is None, leave=False):
+        # Pad the last chunk with repeats of its first state, dropped afterwards.
+        positions = np.arange(start, start + batch_size)
+        idx = jnp.asarray(np.where(positions < total, positions, start))
+        chunk = jax.tree.map(lambda a, idx=idx: a[idx], s0)
+        result = planner.plan(task, chunk, warm_start(prior, task, chunk), iterations=iterations,
+                              backend=backend, keys=keys[idx])
+        keep = min(batch_size, total - start)
+        outputs.append(jax.tree.map(lambda a, keep=keep: np.asarray(a[:keep]),
+                                    (result.best_x, result.best_cost, result.cost_history)))
+    return Plans(*(np.concatenate(parts) for parts in zip(*outputs, strict=True)))
+
+
+class Dataset(NamedTuple):
+    """D^l: initial states, their planned sequences and a fixed validation split.
+
+    Attributes:
+        states: flat state vectors s0, (N, state_dim).
+        plans: planned control knots x (best_x), (N, K, m).
+        costs: their cost-to-go J(s0, x), (N,).
+        cost_history: the planner's best cost after each iteration, (N, T).
+        val_mask: True for the samples held out for validation, (N,).
+    """
+
+    states: np.ndarray
+    plans: np.ndarray
+    costs: np.ndarray
+    cost_history: np.ndarray
+    val_mask: np.ndarray
+
+    @classmethod
+    def concatenate(cls, datasets: list[Dataset]) -> Dataset:
+        """One dataset of all samples (e.g. D^1 u ... u D^l), each keeping its split."""
+        return cls(*(np.concatenate(parts) for parts in zip(*datasets, strict=True)))
+
+
+def validation_mask(num: int, fraction: float, key: jax.Array) -> np.ndarray:
+    """A random split with round(fraction * num) validation samples (at least one).
+
+    Args:
+        num: dataset size (>= 2).
+        fraction: share of samples held out, in (0, 1).
+        key: PRNG key of the split.
+    """
+    num_val = min(max(1, round(fraction * num)), num - 1)
+    mask = np.zeros(num, bool)
+    mask[np.asarray(jax.random.permutation(key, num))[:num_val]] = True
+    return mask
+
+
+def save_dataset(path: str | Path, dataset: Dataset, meta: dict[str, Any]) -> None:
+    """Write a dataset and its provenance atomically as ``.npz``.
+
+    Args:
+        path: the target file.
+        dataset: the samples.
+        meta: JSON-compatible provenance (planner config, run config, iteration, ...),
+            stored as one JSON string under ``meta``.
+    """
+    buffer = io.BytesIO()
+    np.savez(buffer, **dataset._asdict(), meta=np.array(json.dumps(meta)))
+    write_atomic(path, lambda f: f.write(buffer.getbuffer()))
+
+
+def load_dataset(path: str | Path) -> tuple[Dataset, dict[str, Any]]:
+    """Read a dataset written by :func:`save_dataset`.
+
+    Returns:
+        The dataset and its provenance dictionary.
+
+    Raises:
+        ValueError: if the file is missing, damaged or lacks dataset fields.
+    """
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            arrays = {name: data[name] for name in (*Dataset._fields, "meta")}
+    except (OSError, ValueError, KeyError, EOFError) as err:
+        raise ValueError(f"{path} is not a readable self-play dataset: {err}") from None
+    meta = json.loads(str(arrays.pop("meta")))
+    return Dataset(**arrays), meta

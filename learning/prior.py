@@ -1,0 +1,290 @@
+"""The learned prior pi_LM: an MLP from the flat state vector s0 to a plan x (K x m).
+
+The network predicts the plan's *offset* from the task's nominal plan
+(``task.nominal_controls()``, what every planner uses when it is given no warm start),
+in units of the control ranges:
+
+    x = clip(nominal + scale * net((s0 - mean) / std), u_min, u_max)
+
+where ``scale`` is half of each control's range (1 for unbounded controls). The last
+layer starts at zero, so an untrained prior returns exactly the nominal plan: it is
+eq. (11)'s zero mapping expressed in this codebase's "no prior" (zeros clipped to the
+bounds for most tasks, the keyframe control for the crane and the cube), and planning
+from it is bit-for-bit planning without a prior.
+
+The JAX <-> PyTorch hand-off goes through DLPack: a batch of state vectors becomes a
+tensor without a copy when both frameworks share the device, and the plans come back
+the same way.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import itertools
+from collections.abc import Iterator, Sequence
+from typing import TYPE_CHECKING
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import torch
+from torch import nn
+
+if TYPE_CHECKING:
+    from sbnc.tasks import SimState, Task
+
+STD_FLOOR = 1e-6
+"""State components whose spread is below this are not rescaled (std set to 1): the
+crane's rho starts at rest, so its velocities are all exactly zero."""
+
+
+class PriorNet(nn.Module):
+    """The MLP of pi_LM with its normalisation and output mapping as buffers.
+
+    Every constant the forward pass needs (state statistics, nominal plan, control
+    scale and bounds) is a buffer, so the state dict alone rebuilds the function.
+
+    Args:
+        state_dim: length of the state vector.
+        num_knots: K.
+        nu: m.
+        hidden: widths of the hidden layers.
+    """
+
+    def __init__(self, state_dim: int, num_knots: int, nu: int, hidden: Sequence[int]) -> None:
+        super().__init__()
+        self.state_dim, self.num_knots, self.nu = state_dim, num_knots, nu
+        self.hidden = tuple(int(h) for h in hidden)
+        widths = (state_dim, *self.hidden, num_knots * nu)
+        # skip_init: the weights are set by ``reset`` from an explicit generator, so
+        # building a network never draws from (or depends on) torch's global RNG.
+        self.layers = nn.ModuleList(
+            nn.utils.skip_init(nn.Linear, a, b) for a, b in itertools.pairwise(widths)
+        )
+        self.activation = nn.SiLU()
+        self.register_buffer("state_mean", torch.zeros(state_dim))
+        self.register_buffer("state_std", torch.ones(state_dim))
+        self.register_buffer("nominal", torch.zeros(num_knots, nu))
+        self.register_buffer("scale", torch.ones(nu))
+        self.register_buffer("u_min", torch.full((nu,), -torch.inf))
+        self.register_buffer("u_max", torch.full((nu,), torch.inf))
+
+    def reset(self, generator: torch.Generator) -> None:
+        """Initialise the weights: PyTorch's default scheme, the last layer zero (eq. (11)).
+
+        Args:
+            generator: the source of the hidden layers' random weights.
+        """
+        with torch.no_grad():
+            for layer in self.layers[:-1]:
+                # The same fan-in uniform bounds nn.Linear.reset_parameters uses.
+                bound = 1.0 / np.sqrt(layer.in_features)
+                layer.weight.uniform_(-bound, bound, generator=generator)
+                layer.bias.uniform_(-bound, bound, generator=generator)
+            self.layers[-1].weight.zero_()
+            self.layers[-1].bias.zero_()
+
+    def offset(self, states: torch.Tensor) -> torch.Tensor:
+        """The network's raw output: the plan's offset from nominal over ``scale``.
+
+        Args:
+            states: (B, state_dim) state vectors.
+
+        Returns:
+            (B, K, m); training regresses this onto ``(x - nominal) / scale``.
+        """
+        h = (states - self.state_mean) / self.state_std
+        for layer in self.layers[:-1]:
+            h = self.activation(layer(h))
+        return self.layers[-1](h).reshape(-1, self.num_knots, self.nu)
+
+    def forward(self, states: torch.Tensor) -> torch.Tensor:
+        """The plan x = clip(nominal + scale * offset), (B, K, m)."""
+        x = self.nominal + self.scale * self.offset(states)
+        return torch.clamp(x, self.u_min, self.u_max)
+
+    def target_offset(self, plans: torch.Tensor) -> torch.Tensor:
+        """The regression target for plans x: ``(x - nominal) / scale``."""
+        return (plans - self.nominal) / self.scale
+
+
+def control_scale(task: Task) -> np.ndarray:
+    """Half of each control's range; 1 where a control is unbounded."""
+    lo, hi = np.asarray(task.u_min), np.asarray(task.u_max)
+    half = 0.5 * (hi - lo)
+    return np.where(np.isfinite(half) & (half > 0), half, 1.0).astype(np.float32)
+
+
+def state_statistics(states: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per-component mean and standard deviation of state vectors (N, state_dim).
+
+    Components that do not vary (std below :data:`STD_FLOOR`) keep std 1, so they are
+    only centred, not blown up.
+    """
+    states = np.asarray(states, np.float64)
+    mean, std = states.mean(axis=0), states.std(axis=0)
+    std = np.where(std < STD_FLOOR, 1.0, std)
+    return mean.astype(np.float32), std.astype(np.float32)
+
+
+@contextlib.contextmanager
+def single_cpu_thread(device: torch.device) -> Iterator[None]:
+    """Run torch's CPU kernels on one thread inside the block (restored afterwards).
+
+    The prior's matrices are small, so extra threads buy nothing, and on a busy CPU
+    they wait on each other at every kernel: a crane-sized regression ran 130x slower
+    with two threads than with one on a loaded 2-core machine. One thread also fixes
+    the summation order, so results do not depend on the machine's core count.
+    """
+    if device.type != "cpu":
+        yield
+        return
+    previous = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(previous)
+
+
+def _shares_memory_space(array: jax.Array, device: torch.device) -> bool:
+    """Whether DLPack can hand ``array`` to ``device`` (both host, or both accelerators)."""
+    return (array.device.platform == "cpu") == (device.type == "cpu")
+
+
+def to_torch(array: jax.Array, device: torch.device) -> torch.Tensor:
+    """A JAX array as a tensor on ``device``: zero-copy (DLPack) when the device matches."""
+    if not _shares_memory_space(array, device):
+        return torch.as_tensor(np.asarray(array), device=device)
+    tensor = torch.from_dlpack(array)
+    return tensor if tensor.device == device else tensor.to(device)
+
+
+def to_jax(tensor: torch.Tensor, like: jax.Array) -> jax.Array:
+    """A tensor as a JAX array on ``like``'s device: zero-copy (DLPack) when it matches.
+
+    The result is placed explicitly because an array left committed to another device
+    would make the jitted planner that consumes it run there.
+    """
+    tensor = tensor.detach().contiguous()
+    if _shares_memory_space(like, tensor.device):
+        array = jax.dlpack.from_dlpack(tensor)
+    else:
+        array = jnp.asarray(tensor.cpu().numpy())
+    return jax.device_put(array, like.device)
+
+
+class Prior:
+    """pi_LM as a warm-start source: state vectors (B, state_dim) -> plans (B, K, m).
+
+    Call it outside ``jit`` on a concrete JAX array; the output is a JAX array on the
+    input's device, ready to be any planner's ``x0_batch``::
+
+        x0 = prior(task.state_vector(s0_batch))
+        result = planner.plan(task, s0_batch, x0, key, iterations)
+
+    Attributes:
+        task_name: the task it was trained for.
+        net: the PyTorch module (weights, statistics and output mapping).
+        device: the torch device it runs on.
+    """
+
+    def __init__(self, task_name: str, net: PriorNet, device: torch.device | str = "cpu") -> None:
+        self.task_name = task_name
+        self.device = torch.device(device)
+        self.net = net.to(self.device)
+
+    @classmethod
+    def zero(
+        cls,
+        task: Task,
+        hidden: Sequence[int],
+        seed: int = 0,
+        state_stats: tuple[np.ndarray, np.ndarray] | None = None,
+        device: torch.device | str = "cpu",
+    ) -> Prior:
+        """An untrained prior for ``task``: pi_LM^0, which returns the nominal plan.
+
+        Args:
+            task: the task.
+            hidden: hidden layer widths.
+            seed: seeds the hidden layers' initial weights.
+            state_stats: (mean, std) of the state vectors; default no normalisation.
+            device: torch device.
+        """
+        net = PriorNet(task.state_dim, task.num_knots, task.nu, hidden)
+        net.reset(torch.Generator().manual_seed(seed))
+        buffers = {
+            "nominal": np.asarray(task.nominal_controls(), np.float32),
+            "scale": control_scale(task),
+            "u_min": np.asarray(task.u_min, np.float32),
+            "u_max": np.asarray(task.u_max, np.float32),
+        }
+        if state_stats is not None:
+            buffers["state_mean"], buffers["state_std"] = state_stats
+        with torch.no_grad():
+            for name, value in buffers.items():
+                getattr(net, name).copy_(torch.tensor(np.asarray(value, np.float32)))
+        return cls(task.name, net, device)
+
+    @property
+    def state_dim(self) -> int:
+        """Length of the state vector it reads."""
+        return self.net.state_dim
+
+    @property
+    def num_knots(self) -> int:
+        """K of the plans it returns."""
+        return self.net.num_knots
+
+    @property
+    def nu(self) -> int:
+        """m of the plans it returns."""
+        return self.net.nu
+
+    def check_task(self, task: Task) -> None:
+        """Raise ValueError unless this prior fits ``task`` (name, state and plan sizes)."""
+        want = (task.name, task.state_dim, task.num_knots, task.nu)
+        have = (self.task_name, self.state_dim, self.num_knots, self.nu)
+        if want != have:
+            raise ValueError(
+                f"prior is for task {have[0]!r} (state_dim={have[1]}, K={have[2]}, m={have[3]}), "
+                f"not {want[0]!r} (state_dim={want[1]}, K={want[2]}, m={want[3]})"
+            )
+
+    def __call__(self, states: jax.Array) -> jax.Array:
+        """Plans for a batch of state vectors.
+
+        Args:
+            states: (B, state_dim) flat state vectors (``task.state_vector``).
+
+        Returns:
+            (B, K, m) float32 control knots, within the control bounds.
+        """
+        states = jnp.asarray(states, jnp.float32)
+        if states.ndim != 2 or states.shape[1] != self.state_dim:
+            raise ValueError(
+                f"prior expects state vectors of shape (B, {self.state_dim}), got {states.shape}"
+            )
+        with torch.inference_mode(), single_cpu_thread(self.device):
+            plans = self.net(to_torch(states, self.device))
+        return to_jax(plans, states)
+
+
+def warm_start(prior: Prior | None, task: Task, s0_batch: SimState) -> jax.Array:
+    """The warm starts x0 (B, K, m) for a batch of initial states.
+
+    Args:
+        prior: the learned prior, or None for no prior (the nominal plan for every state,
+            what planners use when given no ``x0_batch``).
+        task: the task (checked against the prior).
+        s0_batch: initial states with a leading batch axis.
+
+    Raises:
+        ValueError: if the prior was trained for another task or other dimensions.
+    """
+    batch = s0_batch.qpos.shape[0]
+    if prior is None:
+        return jnp.broadcast_to(task.nominal_controls(), (batch, task.num_knots, task.nu))
+    prior.check_task(task)
+    return prior(task.state_vector(s0_batch))

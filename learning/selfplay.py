@@ -1,0 +1,398 @@
+"""The self-play loop of eq. (12)-(13) with evaluation, TensorBoard logs and resumable runs.
+
+For l = 1 ... N_l:
+
+1. draw N_D initial states from rho and plan each with pi_SBPC+LM^{l-1} (the planner,
+   SBNC by default, warm-started from the current prior) under f_sim;
+2. regress the prior onto the planned sequences (on D^l alone, or on D^1 u ... u D^l
+   when ``aggregate`` is set);
+3. evaluate on a fixed set of held-out states; write the dataset, the checkpoints and
+   the logs.
+
+Evaluation, on the same held-out states and planner keys every iteration:
+
+- ``heldout/prior_cost``: mean cost-to-go of pi_LM alone, its plan rolled out open loop;
+- ``heldout/hybrid_cost``: mean final cost of pi_SBPC+LM after ``planner_iterations``;
+- ``heldout/iterations_to_threshold``: mean number of iterations pi_SBPC+LM needs to
+  reach the *threshold*, defined per state as the final cost of the planner without a
+  prior (the zero prior of eq. (11)) on that state, measured once at l = 0. A state that
+  never reaches it counts as ``planner_iterations + 1``; ``heldout/reached_fraction``
+  is the share that do. At l = 0 the threshold is reached by construction.
+
+Run folder layout::
+
+    OUT/checkpoints/iter_000.pt ... iter_NNN.pt, latest.pt, best.pt
+    OUT/datasets/dataset_001.npz ...      (D^l with the planner config that made it)
+    OUT/tb/                               (per-iteration scalars; tb/epochs: loss curves)
+    OUT/summary.json                      (config and every iteration's metrics)
+
+``best.pt`` is the iteration whose prior alone has the lowest held-out cost. Every file
+is written atomically, and every random choice is derived from ``(seed, l)``, so a run
+that is killed and resumed ends bit-for-bit where an uninterrupted run ends.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from functools import cached_property, partial
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import torch
+from tqdm.auto import tqdm
+
+from learning.checkpoint import (
+    CheckpointError,
+    CheckpointMismatchError,
+    check_compatible,
+    make_checkpoint,
+    prior_from_checkpoint,
+    read_checkpoint,
+    save_checkpoint,
+    write_atomic,
+)
+from learning.config import SelfPlayConfig
+from learning.dataset import Dataset, load_dataset, plan_states, save_dataset, validation_mask
+from learning.prior import Prior, state_statistics
+from learning.train import fit, make_optimizer
+from sbnc.backends import default_backend, get_backend
+from sbnc.planners import make_planner
+from sbnc.tasks import ModelParams, SimState, Task, get_task
+
+STATS_STATES = 4096
+"""Draws from rho that fix the prior's input normalisation at l = 0. rho does not change
+over the run, so the statistics are computed once rather than per dataset."""
+
+# Purposes of the PRNG streams derived from (seed, l); fixed so that runs stay comparable.
+_STATES, _PLAN, _SPLIT, _TRAIN, _INIT, _EVAL_STATES, _EVAL_PLAN, _STATS = range(8)
+
+BEST_METRIC = "heldout/prior_cost"
+"""The metric (lower is better) that picks ``best.pt``."""
+
+
+# ---------------------------------------------------------------------------
+# Evaluation
+# ---------------------------------------------------------------------------
+
+
+@partial(jax.jit, static_argnums=(0, 1))
+def _open_loop_cost(task: Task, backend: Any, s0: SimState, x: jax.Array,
+                    params: ModelParams) -> jax.Array:
+    def one(s, plan, p):
+        traj = backend.rollout(task, p, s, task.knots_to_controls(plan)[None])
+        return task.trajectory_cost(jax.tree.map(lambda a: a[0], traj))
+
+    return jax.vmap(one)(s0, x, params)
+
+
+def open_loop_cost(task: Task, s0_batch: SimState, x_batch: jax.Array, backend: Any = None,
+                   params_batch: ModelParams | None = None) -> jax.Array:
+    """Cost-to-go J(s0, x) of each plan rolled out open loop from its state.
+
+    Args:
+        task: the task.
+        s0_batch: initial states, leading axis B.
+        x_batch: plans, (B, K, m) (e.g. pi_LM's).
+        backend: rollout backend; default the planners' default backend.
+        params_batch: model parameters per state; default nominal (f_sim).
+
+    Returns:
+        (B,) costs.
+    """
+    batch = s0_batch.qpos.shape[0]
+    if params_batch is None:
+        params_batch = jax.tree.map(lambda a: jnp.broadcast_to(a, (batch, *a.shape)),
+                                    task.nominal_params())
+    backend = default_backend() if backend is None else backend
+    return _open_loop_cost(task, backend, s0_batch, jnp.asarray(x_batch), params_batch)
+
+
+def iterations_to_threshold(cost_history: np.ndarray, threshold: np.ndarray) -> np.ndarray:
+    """1-based first iteration whose best cost is <= the state's threshold.
+
+    Args:
+        cost_history: (B, T) best cost after each iteration.
+        threshold: (B,) per-state thresholds.
+
+    Returns:
+        (B,) integers; T + 1 for a state that never reaches its threshold.
+    """
+    reached = cost_history <= threshold[:, None]
+    return np.where(reached.any(axis=1), np.argmax(reached, axis=1) + 1,
+                    cost_history.shape[1] + 1)
+
+
+# ---------------------------------------------------------------------------
+# The run
+# ---------------------------------------------------------------------------
+
+
+def _key(seed: int, iteration: int, purpose: int) -> jax.Array:
+    return jax.random.fold_in(jax.random.fold_in(jax.random.PRNGKey(seed), iteration), purpose)
+
+
+def _torch_seed(seed: int, iteration: int, purpose: int) -> int:
+    return int(np.random.SeedSequence([seed, iteration, purpose]).generate_state(1, np.uint64)[0])
+
+
+def _dataset_path(out: Path, iteration: int) -> Path:
+    return out / "datasets" / f"dataset_{iteration:03d}.npz"
+
+
+def _check_resumable(checkpoint: dict[str, Any], path: Path, task: Task,
+                     config: SelfPlayConfig) -> None:
+    """Raise CheckpointMismatchError unless ``config`` continues the stored run."""
+    check_compatible(checkpoint, path, task)
+    stored, now = checkpoint.get("config", {}), config.to_dict()
+    diffs = [f"{k} {stored.get(k)!r} (checkpoint) vs {v!r} (now)" for k, v in now.items()
+             if k != "learning_iterations" and stored.get(k) != v]
+    if diffs:
+        raise CheckpointMismatchError(
+            f"cannot resume from {path}: its run configuration differs: {'; '.join(diffs)}"
+        )
+
+
+class SelfPlay:
+    """One self-play run in a folder: set up (or resume), then :meth:`run`.
+
+    Construction validates everything (config, an existing run's checkpoint) and
+    writes nothing, so a run that cannot resume leaves its folder as it was.
+
+    Args:
+        config: the run configuration.
+        out: the run folder.
+        resume: continue from ``out/checkpoints/latest.pt`` if it exists (a folder
+            without one starts fresh); without it, a folder that holds checkpoints is
+            refused.
+        progress: show progress bars and a line per iteration.
+        device: torch device of the prior; default CUDA if available, else CPU.
+
+    Raises:
+        CheckpointError: for an unreadable checkpoint or a run folder in use;
+            CheckpointMismatchError if the stored run is for another task or config.
+    """
+
+    def __init__(self, config: SelfPlayConfig, out: str | Path, resume: bool = False,
+                 progress: bool = True, device: str | torch.device | None = None) -> None:
+        self.config, self.out, self.progress = config, Path(out), progress
+        self.device = torch.device(device if device is not None else
+                                   ("cuda" if torch.cuda.is_available() else "cpu"))
+        self.checkpoints = self.out / "checkpoints"
+        self.task = get_task(config.task)
+        overrides = {k: v for k, v in (("num_samples", config.num_samples),
+                                       ("noise_level", config.noise_level)) if v is not None}
+        self.planner = make_planner(config.planner, config.task, **overrides)
+        self.backend = None if config.backend is None else get_backend(config.backend)
+        latest = self.checkpoints / "latest.pt"
+        self.resumed: dict[str, Any] | None = None
+        # Dot files are temporaries a killed write may have left; they are no checkpoints.
+        in_use = self.checkpoints.is_dir() and any(
+            not p.name.startswith(".") for p in self.checkpoints.iterdir())
+        if resume and latest.exists():
+            self.resumed = read_checkpoint(latest)
+            _check_resumable(self.resumed, latest, self.task, config)
+        elif in_use:
+            raise CheckpointError(
+                f"{self.checkpoints} holds checkpoints but no latest.pt to resume from" if resume
+                else f"{self.out} already holds a run; pass --resume to continue it or choose "
+                "another output folder")
+
+    # -- pieces ---------------------------------------------------------------
+
+    @cached_property
+    def eval_states(self) -> SimState:
+        """The held-out states of every evaluation (drawn once per run from the seed)."""
+        return self.task.sample_initial_states(_key(self.config.seed, 0, _EVAL_STATES),
+                                               self.config.eval_states)
+
+    def _plan(self, prior: Prior, s0: SimState, key: jax.Array, desc: str):
+        return plan_states(self.planner, self.task, prior, s0, key,
+                           self.config.planner_iterations, self.config.batch_size,
+                           backend=self.backend, desc=desc if self.progress else None)
+
+    def _evaluate(self, prior: Prior, threshold: np.ndarray | None) -> tuple[dict, np.ndarray]:
+        """Held-out metrics of ``prior``; with no threshold yet, this run defines it."""
+        s0 = self.eval_states
+        prior_cost = np.asarray(open_loop_cost(self.task, s0, prior(self.task.state_vector(s0)),
+                                               backend=self.backend))
+        plans = self._plan(prior, s0, _key(self.config.seed, 0, _EVAL_PLAN), "evaluate")
+        if threshold is None:
+            threshold = plans.cost_history[:, -1]
+        steps = iterations_to_threshold(plans.cost_history, threshold)
+        metrics = {
+            "heldout/prior_cost": float(np.mean(prior_cost)),
+            "heldout/hybrid_cost": float(np.mean(plans.best_cost)),
+            "heldout/iterations_to_threshold": float(np.mean(steps)),
+            "heldout/reached_fraction": float(np.mean(steps <= plans.cost_history.shape[1])),
+        }
+        return metrics, threshold
+
+    def _save(self, iteration: int, prior: Prior, optimizer: torch.optim.Optimizer,
+              metrics: dict, run_state: dict, is_best: bool) -> None:
+        checkpoint = make_checkpoint(prior, iteration, optimizer, self.config.to_dict(),
+                                     metrics, run_state)
+        save_checkpoint(self.checkpoints / f"iter_{iteration:03d}.pt", checkpoint)
+        if is_best:
+            save_checkpoint(self.checkpoints / "best.pt", checkpoint)
+        # latest.pt last: a resume never starts past an iteration whose files are incomplete.
+        save_checkpoint(self.checkpoints / "latest.pt", checkpoint)
+        summary = {"config": self.config.to_dict(), "best_iteration": run_state["best_iteration"],
+                   "history": run_state["history"]}
+        write_atomic(self.out / "summary.json",
+                     lambda f: f.write((json.dumps(summary, indent=2) + "\n").encode()))
+
+    def _training_set(self, iteration: int) -> Dataset:
+        # Earlier datasets are read back from disk in every run, resumed or not, so the
+        # two cannot train on different data.
+        first = 1 if self.config.aggregate else iteration
+        return Dataset.concatenate(
+            [load_dataset(_dataset_path(self.out, i))[0] for i in range(first, iteration + 1)]
+        )
+
+    # -- the loop -------------------------------------------------------------
+
+    def run(self) -> dict[str, Any]:
+        """Run (or finish) the learning iterations.
+
+        Returns:
+            ``{"config", "best_iteration", "history"}``: ``history[l]`` holds iteration
+            l's metrics (l = 0 is the zero prior).
+        """
+        from torch.utils.tensorboard import SummaryWriter
+
+        cfg, task = self.config, self.task
+        if self.resumed is None:
+            stats = state_statistics(np.asarray(task.state_vector(
+                task.sample_initial_states(_key(cfg.seed, 0, _STATS), STATS_STATES))))
+            prior = Prior.zero(task, cfg.hidden, _torch_seed(cfg.seed, 0, _INIT), stats,
+                               self.device)
+            optimizer = make_optimizer(prior.net, cfg.learning_rate)
+            start = time.perf_counter()
+            metrics, threshold = self._evaluate(prior, None)
+            metrics["time/eval_s"] = time.perf_counter() - start
+            run_state = {"threshold": torch.from_numpy(threshold), "history": [metrics],
+                         "best_iteration": 0, "best_value": metrics[BEST_METRIC]}
+            done = 0
+        else:
+            prior = prior_from_checkpoint(self.resumed, self.checkpoints / "latest.pt",
+                                          self.device)
+            optimizer = make_optimizer(prior.net, cfg.learning_rate)
+            optimizer.load_state_dict(self.resumed["optimizer"])
+            run_state = self.resumed["run_state"]
+            threshold = run_state["threshold"].numpy()
+            done = int(self.resumed["iteration"])
+
+        # purge_step hides what a killed run logged past its last checkpoint (all of it
+        # for a fresh start).
+        fresh = self.resumed is None
+        writer = SummaryWriter(self.out / "tb", purge_step=0 if fresh else done + 1)
+        epoch_writer = SummaryWriter(self.out / "tb" / "epochs",
+                                     purge_step=0 if fresh else done * cfg.max_epochs + 1)
+        try:
+            if fresh:
+                self._log(writer, 0, run_state["history"][0])
+                self._save(0, prior, optimizer, run_state["history"][0], run_state, True)
+            bar = tqdm(range(done + 1, cfg.learning_iterations + 1), desc="self-play",
+                       disable=not self.progress, initial=done, total=cfg.learning_iterations)
+            for iteration in bar:
+                metrics = self._iteration(iteration, prior, optimizer, threshold, epoch_writer)
+                run_state["history"].append(metrics)
+                is_best = metrics[BEST_METRIC] < run_state["best_value"]
+                if is_best:
+                    run_state["best_iteration"] = iteration
+                    run_state["best_value"] = metrics[BEST_METRIC]
+                self._log(writer, iteration, metrics)
+                self._save(iteration, prior, optimizer, metrics, run_state, is_best)
+                if self.progress:
+                    tqdm.write(_describe(iteration, metrics))
+        finally:
+            writer.close()
+            epoch_writer.close()
+        return {"config": cfg.to_dict(), "best_iteration": run_state["best_iteration"],
+                "history": run_state["history"]}
+
+    def _iteration(self, iteration: int, prior: Prior, optimizer: torch.optim.Optimizer,
+                   threshold: np.ndarray, epoch_writer: Any) -> dict[str, float]:
+        """Learning iteration l: dataset D^l, regression, evaluation. Returns its metrics."""
+        cfg, task = self.config, self.task
+        start = time.perf_counter()
+        s0 = task.sample_initial_states(_key(cfg.seed, iteration, _STATES),
+                                        cfg.states_per_iteration)
+        plans = self._plan(prior, s0, _key(cfg.seed, iteration, _PLAN), f"plan D^{iteration}")
+        dataset = Dataset(
+            states=np.asarray(task.state_vector(s0)),
+            plans=plans.best_x,
+            costs=plans.best_cost,
+            cost_history=plans.cost_history,
+            val_mask=validation_mask(cfg.states_per_iteration, cfg.val_fraction,
+                                     _key(cfg.seed, iteration, _SPLIT)),
+        )
+        meta = {
+            "task": task.name,
+            "iteration": iteration,
+            "prior_iteration": iteration - 1,
+            "planner_iterations": cfg.planner_iterations,
+            "planner_config": self.planner.with_budget(cfg.planner_iterations).config_dict(),
+            "backend": (self.backend or default_backend()).name,
+            "selfplay_config": cfg.to_dict(),
+        }
+        save_dataset(_dataset_path(self.out, iteration), dataset, meta)
+        generate_s = time.perf_counter() - start
+
+        start = time.perf_counter()
+        data = self._training_set(iteration)
+        train, val = ~data.val_mask, data.val_mask
+        stride = (iteration - 1) * cfg.max_epochs
+
+        def on_epoch(epoch: int, train_loss: float, val_loss: float) -> None:
+            epoch_writer.add_scalar("epoch/train_loss", train_loss, stride + epoch)
+            epoch_writer.add_scalar("epoch/val_loss", val_loss, stride + epoch)
+
+        result = fit(
+            prior.net, optimizer, (data.states[train], data.plans[train]),
+            (data.states[val], data.plans[val]),
+            torch.Generator().manual_seed(_torch_seed(cfg.seed, iteration, _TRAIN)),
+            max_epochs=cfg.max_epochs, batch_size=cfg.train_batch_size, patience=cfg.patience,
+            on_epoch=on_epoch, desc=f"train pi_LM^{iteration}" if self.progress else None,
+        )
+        train_s = time.perf_counter() - start
+
+        start = time.perf_counter()
+        metrics, _ = self._evaluate(prior, threshold)
+        metrics.update({
+            "loss/train": result.train_loss,
+            "loss/val": result.best_val_loss,
+            "loss/val_before": result.initial_val_loss,
+            "train/epochs": float(result.epochs),
+            "train/samples": float(train.sum()),
+            "dataset/planned_cost": float(np.mean(plans.best_cost)),
+            "time/generate_s": generate_s,
+            "time/train_s": train_s,
+            "time/eval_s": time.perf_counter() - start,
+            "throughput/planned_states_per_s": cfg.states_per_iteration / generate_s,
+        })
+        return metrics
+
+    @staticmethod
+    def _log(writer: Any, iteration: int, metrics: dict[str, float]) -> None:
+        for tag, value in metrics.items():
+            writer.add_scalar(tag, value, iteration)
+        writer.flush()
+
+
+def _describe(iteration: int, metrics: dict[str, float]) -> str:
+    return (f"l={iteration}: val loss {metrics['loss/val_before']:.4g} -> "
+            f"{metrics['loss/val']:.4g}, dataset cost {metrics['dataset/planned_cost']:.4g}, "
+            f"prior cost {metrics['heldout/prior_cost']:.4g}, hybrid cost "
+            f"{metrics['heldout/hybrid_cost']:.4g}, iterations to threshold "
+            f"{metrics['heldout/iterations_to_threshold']:.3g}")
+
+
+def run_selfplay(config: SelfPlayConfig, out: str | Path, resume: bool = False,
+                 progress: bool = True, device: str | torch.device | None = None) -> dict:
+    """Run self-play in ``out`` (see :class:`SelfPlay` for the arguments and errors)."""
+    return SelfPlay(config, out, resume, progress, device).run()

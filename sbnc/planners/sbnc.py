@@ -1,0 +1,262 @@
+"""SBNC: search-based noise control (Algorithm 1), a tree search over theta and psi.
+
+The search MDP's state is z = [x, theta, psi] (plus the PRNG key its next SBPC steps
+draw from); an action a = (a1, a2) scales the noise parameters and triggers one SBPC
+step of eq. (2)-(3) with the noise Sigma(theta, psi) of eq. (5). The search is the
+array tree of :mod:`sbnc.tree`, held in ``PlannerState.extra``, and every call of
+:meth:`SBNC.step` spends exactly one SBPC step (an expansion or one rollout step), so
+SBNC runs under the same ``plan``/``mpc`` loops and budget accounting as the baselines.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import math
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from sbnc import tree as tree_lib
+from sbnc.noise import noise_std
+from sbnc.planners.base import Planner, PlannerState, record, sbpc_update
+
+Array = jax.Array
+
+ACTION_LEVELS = (0.2, 1.0, 5.0)
+"""The paper's per-parameter scale factors; A is their Cartesian square."""
+DEFAULT_ACTIONS = tuple(itertools.product(ACTION_LEVELS, ACTION_LEVELS))
+"""A = {0.2, 1, 5}^2 as (a1, a2) pairs, a1-major: (0.2, 0.2), (0.2, 1), ..., (5, 5)."""
+ACTION_ORDERINGS = ("immediate", "literal")
+
+
+class NodeData(NamedTuple):
+    """The search state z of one node (the tree's payload).
+
+    Attributes:
+        x: the iterate, control knots (K, m).
+        theta: noise scale of eq. (5).
+        psi: time-warping exponent of eq. (5).
+        key: PRNG key the node's outgoing transitions draw from.
+    """
+
+    x: Array
+    theta: Array
+    psi: Array
+    key: Array
+
+
+class SearchState(NamedTuple):
+    """SBNC's ``PlannerState.extra``: the tree and the progress of a rollout.
+
+    Attributes:
+        tree: the search tree (payload :class:`NodeData`).
+        phase: 0 when the next step expands; i in 1..d when it is rollout step i.
+        leaf: the node whose rollout is in progress (``UNSET`` if none).
+        carry: the rollout's current search state.
+        value: the lowest cost seen since ``leaf`` was expanded (its pending value).
+    """
+
+    tree: tree_lib.Tree
+    phase: Array
+    leaf: Array
+    carry: NodeData
+    value: Array
+
+
+def _child_keys(key: Array, index: Array, num_actions: int) -> tuple[Array, Array]:
+    """The key a child stores and the key its SBPC step's noise uses.
+
+    ``split(key, 2A)`` gives the child of action j the pair (2j, 2j + 1); with one
+    action this is ``split(key)``, MPPI's own chain (stored key, noise key).
+    """
+    keys = jax.random.split(key, 2 * num_actions)
+    return keys[2 * index], keys[2 * index + 1]
+
+
+@dataclass(frozen=True)
+class SBNC(Planner):
+    """Search-based noise control: MCTS over the noise parameters of an SBPC solver.
+
+    The transition F(z, a) sets theta' = clip(theta * a1), psi' = clip(psi * a2) and
+    runs one SBPC step (the MPPI update of eq. (2)-(3), temperature ``temperature``)
+    from x with Sigma(theta', psi'): the action's noise drives the step it triggers
+    (``action_ordering="immediate"``). Eq. (6)-(8) as printed index it one step later:
+    with ``"literal"`` the step uses the parent's (theta, psi) and the action sets only
+    the child's. The clip keeps theta and psi in ``theta_range``/``psi_range``, so
+    repeated scaling by 5 or 0.2 can neither overflow nor reach 0 (for theta).
+
+    A node's cost is the cost-to-go of the best sequence its creating step evaluated:
+    the parent's iterate (candidate 0) and the N perturbations. This stands for
+    J(s0, x(z)) in Save Best; the exact J of the new mean x' would take a second
+    rollout per step. The root's cost, J(s0, x0), is unknown (+inf) until the first
+    expansion, which always starts from the root and rolls x0 out as candidate 0. Save Best is
+    ``PlannerState.best_x``/``best_cost``: the lowest-cost sequence of every step.
+
+    Selection descends from the root while every action of the node has been tried,
+    by Alg. 1's rule value(z') + c sqrt(visits(z)) / visits(z'); the value is the mean
+    backed-up cost J normalised to q = (J_max - J) / (J_max - J_min) in [0, 1] over the
+    finite costs backed up so far, a non-finite cost counting as 0
+    (:func:`sbnc.tree.normalized_values`). Untried actions come first, in the order of
+    ``actions``, and the first untried one is expanded. By default a new node's
+    value is its own cost; with ``rollout_depth`` d > 0 the next d steps continue from
+    it with ``rollout_action`` and its value is the lowest cost of the node and those
+    steps. Expansions and rollout steps are both SBPC steps and both count against the
+    budget.
+
+    Attributes:
+        psi0: psi of the root (theta0 is ``noise_level``, or the level ``init``/``plan``
+            were given, clipped to ``theta_range``).
+        actions: the action set A, (a1, a2) pairs scaling (theta, psi).
+        temperature: lambda of the MPPI weights inside F.
+        ucb_c: exploration constant c of the selection rule. Until a child has about
+            c sqrt(N) of its parent's N visits its bonus c sqrt(N)/n exceeds the whole
+            [0, 1] value range, however bad it is: with |A| = 9 and 100 steps, c = 1
+            keeps the tree about three levels deep (three SBPC steps on any path), while
+            c = 0.01 follows the best path 5-7 levels deep (tests/test_sbnc.py).
+        rollout_depth: d, rollout steps after each expansion (0: none).
+        rollout_action: the (a1, a2) every rollout step applies.
+        theta_range: closed interval theta is clipped to (0 < low <= high < inf).
+        psi_range: closed interval psi is clipped to (0 <= low <= high < inf).
+        action_ordering: ``"immediate"`` or ``"literal"`` (see above).
+        budget: SBPC steps the tree has room for (capacity ``budget + 1`` nodes);
+            ``plan`` (through :meth:`with_budget`) resizes it to the iterations asked for.
+    """
+
+    psi0: float = 1.0
+    actions: tuple[tuple[float, float], ...] = DEFAULT_ACTIONS
+    temperature: float = 0.1
+    ucb_c: float = 1.0
+    rollout_depth: int = 0
+    rollout_action: tuple[float, float] = (1.0, 1.0)
+    theta_range: tuple[float, float] = (1e-6, 1e3)
+    psi_range: tuple[float, float] = (0.0, 1e3)
+    action_ordering: str = "immediate"
+    budget: int = 100
+
+    name = "sbnc"
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+
+        def positive_pair(pair) -> bool:
+            return len(pair) == 2 and all(0 < a < math.inf for a in pair)
+
+        if not self.actions or not all(positive_pair(a) for a in self.actions):
+            raise ValueError(f"actions must be (a1, a2) pairs of positive finite scales, got "
+                             f"{self.actions!r}")
+        if not positive_pair(self.rollout_action):
+            raise ValueError(f"rollout_action must be a positive finite pair, got "
+                             f"{self.rollout_action!r}")
+        (t_lo, t_hi), (p_lo, p_hi) = self.theta_range, self.psi_range
+        if not (0 < t_lo <= self.noise_level <= t_hi < math.inf):
+            raise ValueError(f"need 0 < theta_range[0] <= noise_level <= theta_range[1] < inf, "
+                             f"got {self.theta_range} and {self.noise_level}")
+        if not (0 <= p_lo <= self.psi0 <= p_hi < math.inf):
+            raise ValueError(f"need 0 <= psi_range[0] <= psi0 <= psi_range[1] < inf, got "
+                             f"{self.psi_range} and {self.psi0}")
+        if not self.temperature > 0:
+            raise ValueError(f"temperature must be positive, got {self.temperature}")
+        if not self.ucb_c >= 0:
+            raise ValueError(f"ucb_c must be >= 0, got {self.ucb_c}")
+        if not (isinstance(self.rollout_depth, int) and self.rollout_depth >= 0):
+            raise ValueError(f"rollout_depth must be an integer >= 0, got {self.rollout_depth}")
+        if not (isinstance(self.budget, int) and self.budget >= 1):
+            raise ValueError(f"budget must be an integer >= 1, got {self.budget}")
+        if self.action_ordering not in ACTION_ORDERINGS:
+            raise ValueError(f"action_ordering must be one of {ACTION_ORDERINGS}, got "
+                             f"{self.action_ordering!r}")
+
+    def with_budget(self, iterations: int) -> SBNC:
+        """This planner with a tree sized for ``iterations`` SBPC steps."""
+        if iterations == self.budget:
+            return self
+        return dataclasses.replace(self, budget=iterations)
+
+    def init_extra(self, state: PlannerState) -> SearchState:
+        root = NodeData(
+            x=state.x,
+            # theta0 is the state's (possibly traced) noise level, e.g. a Table I sweep.
+            theta=jnp.clip(state.noise_level, *self.theta_range),
+            psi=jnp.asarray(self.psi0, jnp.float32),
+            key=state.key,
+        )
+        return SearchState(
+            tree=tree_lib.init(self.budget + 1, len(self.actions), root),
+            phase=jnp.zeros((), jnp.int32),
+            leaf=jnp.asarray(tree_lib.UNSET, jnp.int32),
+            carry=root,
+            value=jnp.full((), jnp.inf, jnp.float32),
+        )
+
+    def transition(self, state: PlannerState, z: NodeData, scale: Array, key: Array,
+                   noise_key: Array) -> tuple[NodeData, Array, Array]:
+        """F(z, a): scale (theta, psi) by ``scale`` = (a1, a2) and run one SBPC step.
+
+        Args:
+            state: the planner state (task, backend, s0 and params are used).
+            z: the search state the step starts from.
+            scale: (2,) the action's scale factors.
+            key: the key the resulting state stores.
+            noise_key: the key of this step's perturbations.
+
+        Returns:
+            ``(z_next, candidates, costs)``, the last two as in ``evaluate_candidates``.
+        """
+        theta = jnp.clip(z.theta * scale[0], *self.theta_range)
+        psi = jnp.clip(z.psi * scale[1], *self.psi_range)
+        step_theta, step_psi = (theta, psi) if self.action_ordering == "immediate" else (
+            z.theta, z.psi)
+        std = noise_std(step_theta, step_psi, state.task.num_knots)[:, None]
+        x, candidates, costs = sbpc_update(
+            dataclasses.replace(state, x=z.x), std, noise_key, self.num_samples, self.temperature
+        )
+        return NodeData(x, theta, psi, key), candidates, costs
+
+    def step(self, state: PlannerState) -> PlannerState:
+        """One SBPC step of the search: an expansion, or one rollout step if one is due.
+
+        Beyond the tree's capacity a step still evaluates the selected transition (and
+        so still counts and can improve Save Best) but adds no node and backs nothing
+        up; ``plan`` sizes the tree so this never happens there.
+        """
+        search = state.extra
+        tree = search.tree
+        num_actions = len(self.actions)
+        node, action = tree_lib.select(tree, self.ucb_c)
+        z = jax.tree.map(lambda leaf: leaf[node], tree.data)
+        key, noise_key = _child_keys(z.key, action, num_actions)
+        scale = jnp.asarray(self.actions, jnp.float32)[action]
+        if self.rollout_depth > 0:
+            rolling = search.phase > 0
+            z = jax.tree.map(lambda a, b: jnp.where(rolling, a, b), search.carry, z)
+            rollout_key, rollout_noise = _child_keys(search.carry.key, 0, 1)
+            key = jnp.where(rolling, rollout_key, key)
+            noise_key = jnp.where(rolling, rollout_noise, noise_key)
+            scale = jnp.where(rolling, jnp.asarray(self.rollout_action, jnp.float32), scale)
+        z_next, candidates, costs = self.transition(state, z, scale, key, noise_key)
+        cost = jnp.min(costs)
+
+        def expansion() -> SearchState:
+            new = tree_lib.lower_cost(tree, tree_lib.ROOT,
+                                      jnp.where(node == tree_lib.ROOT, costs[0], jnp.inf))
+            new, child = tree_lib.expand(new, node, action, z_next, cost)
+            if self.rollout_depth == 0:
+                return search._replace(tree=tree_lib.backup(new, child, cost))
+            return SearchState(new, jnp.ones((), jnp.int32), child, z_next, cost)
+
+        def rollout_step() -> SearchState:
+            value = jnp.minimum(search.value, cost)
+            done = search.phase >= self.rollout_depth
+            new = jax.lax.cond(done, lambda: tree_lib.backup(tree, search.leaf, value),
+                               lambda: tree)
+            phase = jnp.where(done, 0, search.phase + 1).astype(jnp.int32)
+            return SearchState(new, phase, search.leaf, z_next, value)
+
+        if self.rollout_depth == 0:
+            extra = expansion()
+        else:
+            extra = jax.lax.cond(search.phase > 0, rollout_step, expansion)
+        return record(state, z_next.x, candidates, costs, z_next.key, extra=extra)

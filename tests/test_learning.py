@@ -1,0 +1,228 @@
+"""The learned prior and self-play: training, logs, checkpoints, resume, warm starts."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import os
+import subprocess
+import sys
+
+import jax
+import numpy as np
+import pytest
+import torch
+from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+from learning import (
+    CheckpointError,
+    CheckpointMismatchError,
+    Prior,
+    SelfPlay,
+    load_dataset,
+    load_prior,
+    preset,
+    read_checkpoint,
+    run_selfplay,
+    warm_start,
+)
+from learning.checkpoint import make_checkpoint, save_checkpoint
+from learning.cli import add_selfplay_parser
+from learning.prior import to_torch
+from learning.train import fit, make_optimizer
+from sbnc.planners import PLANNER_NAMES, make_planner
+from sbnc.tasks import get_task
+
+# A run small enough for CI: pendulum, MPPI, a few states and planner iterations.
+TINY = preset(
+    "quick", task="pendulum", planner="mppi", num_samples=8, planner_iterations=5,
+    learning_iterations=2, states_per_iteration=32, batch_size=16, eval_states=16,
+    hidden=(32, 32), max_epochs=40, train_batch_size=16, patience=10,
+)
+
+
+def tensors_equal(a, b) -> bool:
+    """Bit-for-bit equality of two nested structures of tensors and plain values."""
+    if isinstance(a, torch.Tensor):
+        return isinstance(b, torch.Tensor) and a.dtype == b.dtype and torch.equal(a, b)
+    if isinstance(a, dict):
+        return a.keys() == b.keys() and all(tensors_equal(a[k], b[k]) for k in a)
+    if isinstance(a, list | tuple):
+        return len(a) == len(b) and all(tensors_equal(x, y) for x, y in zip(a, b, strict=True))
+    return a == b
+
+
+def untimed(history: list[dict]) -> list[dict]:
+    return [{k: v for k, v in h.items() if not k.startswith(("time/", "throughput/"))}
+            for h in history]
+
+
+@pytest.fixture(scope="module")
+def full_run(tmp_path_factory):
+    """An uninterrupted two-iteration run: (folder, summary)."""
+    out = tmp_path_factory.mktemp("full")
+    return out, run_selfplay(TINY, out, progress=False)
+
+
+def test_selfplay_lowers_validation_loss_and_writes_tensorboard(full_run):
+    out, summary = full_run
+    history = summary["history"]
+    assert len(history) == TINY.learning_iterations + 1
+    assert history[0]["heldout/reached_fraction"] == 1.0  # the threshold's own run
+    for metrics in history[1:]:
+        assert metrics["loss/val"] < metrics["loss/val_before"]
+    assert history[-1]["loss/val"] < history[1]["loss/val_before"]
+
+    events = EventAccumulator(str(out / "tb"))
+    events.Reload()
+    tags = set(events.Tags()["scalars"])
+    for tag in ("loss/train", "loss/val", "dataset/planned_cost", "heldout/prior_cost",
+                "heldout/hybrid_cost", "heldout/iterations_to_threshold"):
+        assert tag in tags, tag
+    assert [e.step for e in events.Scalars("loss/val")] == [1, 2]
+    assert [e.step for e in events.Scalars("heldout/prior_cost")] == [0, 1, 2]
+    logged = [e.value for e in events.Scalars("loss/val")]
+    np.testing.assert_allclose(logged, [h["loss/val"] for h in history[1:]], rtol=1e-6)
+
+    epochs = EventAccumulator(str(out / "tb" / "epochs"))
+    epochs.Reload()
+    assert len(epochs.Scalars("epoch/val_loss")) >= 2
+
+    names = sorted(p.name for p in (out / "checkpoints").iterdir())
+    assert names == ["best.pt", "iter_000.pt", "iter_001.pt", "iter_002.pt", "latest.pt"]
+    dataset, meta = load_dataset(out / "datasets" / "dataset_002.npz")
+    assert dataset.plans.shape == (TINY.states_per_iteration, 10, 1)
+    assert meta["planner_config"]["planner"] == "mppi" and meta["iteration"] == 2
+    assert meta["selfplay_config"] == TINY.to_dict()
+
+
+def test_killed_run_resumes_to_the_uninterrupted_result(full_run, tmp_path):
+    out, summary = full_run
+    # "Killed" after its first learning iteration: the same run with N_l = 1, resumed.
+    run_selfplay(dataclasses.replace(TINY, learning_iterations=1), tmp_path, progress=False)
+    resumed = run_selfplay(TINY, tmp_path, resume=True, progress=False)
+    a = read_checkpoint(out / "checkpoints" / "latest.pt")
+    b = read_checkpoint(tmp_path / "checkpoints" / "latest.pt")
+    assert a["iteration"] == b["iteration"] == 2
+    assert tensors_equal(a["model"], b["model"])
+    assert tensors_equal(a["optimizer"], b["optimizer"])
+    assert untimed(resumed["history"]) == untimed(summary["history"])
+    events = EventAccumulator(str(tmp_path / "tb"))
+    events.Reload()
+    assert [e.step for e in events.Scalars("heldout/prior_cost")] == [0, 1, 2]
+
+
+def test_checkpoint_round_trips_bit_for_bit(pendulum, tmp_path):
+    stats = (np.array([0.1, -0.2], np.float32), np.array([0.3, 2.0], np.float32))
+    prior = Prior.zero(pendulum, (16,), seed=3, state_stats=stats)
+    optimizer = make_optimizer(prior.net, 1e-2)
+    rng = np.random.default_rng(0)
+    states = rng.normal(size=(24, 2)).astype(np.float32)
+    plans = rng.uniform(-0.5, 0.5, size=(24, 10, 1)).astype(np.float32)
+    fit(prior.net, optimizer, (states[:20], plans[:20]), (states[20:], plans[20:]),
+        torch.Generator().manual_seed(0), max_epochs=3, batch_size=8)
+    path = tmp_path / "prior.pt"
+    save_checkpoint(path, make_checkpoint(prior, 1, optimizer, {"note": "test"}, {"m": 1.5}))
+    loaded = read_checkpoint(path)
+    assert tensors_equal(loaded["model"], prior.net.state_dict())
+    assert tensors_equal(loaded["optimizer"], optimizer.state_dict())
+    assert loaded["config"] == {"note": "test"} and loaded["metrics"] == {"m": 1.5}
+    assert loaded["task"] == "pendulum" and loaded["iteration"] == 1
+    restored = load_prior(path, pendulum)
+    np.testing.assert_array_equal(np.asarray(restored.net.state_mean), stats[0])
+    x = jax.numpy.asarray(states)
+    np.testing.assert_array_equal(np.asarray(restored(x)), np.asarray(prior(x)))
+    assert not list(tmp_path.glob(".*"))  # no temporary file left behind
+
+
+@pytest.mark.parametrize("name", PLANNER_NAMES)
+def test_zero_prior_plans_exactly_like_no_prior(pendulum, name):
+    planner = make_planner(name, "pendulum", num_samples=4)
+    s0 = pendulum.sample_initial_states(jax.random.PRNGKey(0), 2)
+    prior = Prior.zero(pendulum, (8, 8), seed=1)
+    x0 = warm_start(prior, pendulum, s0)
+    assert isinstance(x0, jax.Array) and x0.shape == (2, 10, 1)
+    key = jax.random.PRNGKey(5)
+    with_prior = planner.plan(pendulum, s0, x0, key, 3)
+    without = planner.plan(pendulum, s0, None, key, 3)
+    np.testing.assert_array_equal(np.asarray(with_prior.best_x), np.asarray(without.best_x))
+    np.testing.assert_array_equal(np.asarray(with_prior.cost_history),
+                                  np.asarray(without.cost_history))
+
+
+def test_zero_prior_is_the_nominal_plan_and_crosses_dlpack_without_copy():
+    crane = get_task("crane")
+    prior = Prior.zero(crane, (8,))
+    s0 = crane.sample_initial_states(jax.random.PRNGKey(0), 3)
+    vectors = crane.state_vector(s0)
+    x0 = prior(vectors)
+    np.testing.assert_array_equal(
+        np.asarray(x0), np.broadcast_to(np.asarray(crane.nominal_controls()), (3, 8, 3)))
+    assert to_torch(vectors, torch.device("cpu")).data_ptr() == vectors.unsafe_buffer_pointer()
+    with pytest.raises(ValueError, match="17"):
+        prior(vectors[:, :5])
+
+
+def test_mismatched_checkpoints_raise_clear_errors(full_run, pendulum):
+    out, _ = full_run
+    best = out / "checkpoints" / "best.pt"
+    with pytest.raises(CheckpointMismatchError, match=r"'pendulum', not 'crane'"):
+        load_prior(best, get_task("crane"))
+    with pytest.raises(CheckpointMismatchError, match=r"num_knots 10 .* vs 4"):
+        load_prior(best, get_task("pendulum", num_knots=4))
+    prior = load_prior(best)
+    with pytest.raises(ValueError, match="pendulum"):
+        warm_start(prior, get_task("point_mass"), get_task("point_mass").sample_initial_states(
+            jax.random.PRNGKey(0), 1))
+
+
+def test_resume_refuses_another_run_and_writes_nothing(full_run):
+    out, _ = full_run
+
+    def snapshot():
+        return sorted((str(p), p.stat().st_mtime_ns, p.stat().st_size)
+                      for p in out.rglob("*") if p.is_file())
+
+    before = snapshot()
+    with pytest.raises(CheckpointMismatchError, match="'pendulum', not 'point_mass'"):
+        SelfPlay(dataclasses.replace(TINY, task="point_mass"), out, resume=True)
+    with pytest.raises(CheckpointMismatchError, match=r"planner_iterations 5 .* vs 6"):
+        SelfPlay(dataclasses.replace(TINY, planner_iterations=6), out, resume=True)
+    with pytest.raises(CheckpointError, match="--resume"):
+        SelfPlay(TINY, out)
+    assert snapshot() == before
+
+
+def test_damaged_files_raise_checkpoint_errors(full_run, tmp_path):
+    out, _ = full_run
+    good = (out / "checkpoints" / "latest.pt").read_bytes()
+    cases = {
+        "truncated.pt": good[: len(good) // 2],
+        "random.pt": np.random.default_rng(0).bytes(4096),
+        "empty.pt": b"",
+    }
+    for name, content in cases.items():
+        (tmp_path / name).write_bytes(content)
+    torch.save({"weights": torch.zeros(2)}, tmp_path / "foreign.pt")
+    for name in (*cases, "foreign.pt", "missing.pt"):
+        with pytest.raises(CheckpointError) as err:
+            load_prior(tmp_path / name)
+        assert isinstance(err.value, ValueError)
+        assert name in str(err.value) and "\n" not in str(err.value)
+
+
+def test_cli_parses_overrides_and_reports_mismatch(full_run):
+    out, _ = full_run
+    parser = argparse.ArgumentParser()
+    add_selfplay_parser(parser.add_subparsers(dest="command"))
+    args = parser.parse_args(["selfplay", "--task", "crane", "--out", str(out), "--resume"])
+    with pytest.raises(CheckpointMismatchError, match="'pendulum', not 'crane'"):
+        args.func(args)
+
+
+def test_importing_learning_loads_no_framework():
+    code = ("import sys, learning, learning.cli; "
+            "print(','.join(m for m in ('torch', 'jax') if m in sys.modules))")
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                            check=True, env={**os.environ, "PYTHONWARNINGS": "ignore"})
+    assert result.stdout.strip() == ""

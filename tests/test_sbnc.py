@@ -1,0 +1,401 @@
+"""SBNC: the array tree, the planner (Algorithm 1), its trace and Fig. 4."""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from sbnc import tree as tree_lib
+from sbnc.planners import make_planner
+from sbnc.planners.mppi import MPPI
+from sbnc.planners.sbnc import DEFAULT_ACTIONS, SBNC
+from sbnc.tasks import get_task
+from sbnc.trace import plot_search_trace, save_trace, search_trace
+
+SAMPLES = 8
+
+
+@pytest.fixture(scope="module")
+def small():
+    """A short-horizon point mass: the tree tests need many steps, not a long horizon."""
+    return get_task("point_mass", num_knots=5, steps_per_knot=4)
+
+
+def unbatch(state, i=0):
+    return jax.tree.map(lambda a: a[i], state)
+
+
+def check_tree(tree, pending=()):
+    """Assert the structural invariants of one (unbatched) tree; return its node count.
+
+    ``pending`` lists nodes expanded but not yet backed up (a rollout in progress).
+    """
+    n = int(tree.num_nodes)
+    parent, action, depth, visits = (np.asarray(a) for a in (tree.parent, tree.action,
+                                                              tree.depth, tree.visits))
+    children = np.asarray(tree.children)
+    assert 1 <= n <= tree.capacity
+    assert parent[0] == -1 and action[0] == -1 and depth[0] == 0
+    for i in range(1, n):
+        p = parent[i]
+        assert 0 <= p < i, "parents are created before their children"
+        assert children[p, action[i]] == i
+        assert depth[i] == depth[p] + 1
+    for i in range(n):
+        kids = children[i][children[i] >= 0]
+        assert np.all((kids > 0) & (kids < n)) and np.all(parent[kids] == i)
+        if i not in pending:
+            assert visits[i] == 1 + visits[kids].sum(), f"node {i}"
+    for i in pending:
+        assert visits[i] == 0
+    # Unused slots stay untouched.
+    assert np.all(parent[n:] == -1) and np.all(children[n:] == -1) and np.all(visits[n:] == 0)
+    for leaf in jax.tree.leaves(tree):
+        if jnp.issubdtype(leaf.dtype, jnp.floating):
+            assert not np.isnan(np.asarray(leaf)).any()
+    q = np.asarray(tree_lib.normalized_values(tree))
+    assert np.all((q >= 0) & (q <= 1))
+    return n
+
+
+# ---------------------------------------------------------------------------
+# The array tree on its own
+# ---------------------------------------------------------------------------
+
+
+def random_search(key, capacity, num_actions, expansions, c=1.0):
+    """Expand ``expansions`` times with random costs (some +inf); payload = the cost."""
+    tree = tree_lib.init(capacity, num_actions, jnp.zeros(()))
+
+    def body(i, tree):
+        node, action = tree_lib.select(tree, c)
+        u = jax.random.uniform(jax.random.fold_in(key, i))
+        cost = jnp.where(u < 0.1, jnp.inf, 10.0 * u)
+        tree, child = tree_lib.expand(tree, node, action, cost, cost)
+        return tree_lib.backup(tree, child, cost)
+
+    return jax.lax.fori_loop(0, expansions, body, tree)
+
+
+def test_tree_invariants_on_random_searches():
+    keys = jax.random.split(jax.random.PRNGKey(0), 6)
+    search = jax.jit(jax.vmap(random_search, in_axes=(0, None, None, None, None)),
+                     static_argnums=(1, 2, 3, 4))
+    # c = 0 is greedy once a node is full: deeper, lopsided trees.
+    for num_actions, c in ((1, 1.0), (3, 1.0), (9, 1.0), (3, 0.0)):
+        trees = search(keys, 41, num_actions, 40, c)
+        for b in range(len(keys)):
+            tree = unbatch(trees, b)
+            n = check_tree(tree)
+            assert n == 41 and int(tree.visits[0]) == 41  # expansions + the root's creation
+            cost = np.asarray(tree.cost)[1:n]
+            # The payload rode along, and the backed-up statistics are exact.
+            np.testing.assert_array_equal(np.asarray(tree.data)[1:n], cost)
+            finite = cost[np.isfinite(cost)]
+            assert float(tree.value_min) == finite.min()
+            assert float(tree.value_max) == finite.max()
+            assert int(tree.value_count[0]) == finite.size
+            np.testing.assert_allclose(float(tree.value_sum[0]), finite.sum(), rtol=1e-5)
+            if num_actions == 1:
+                np.testing.assert_array_equal(np.asarray(tree.depth)[:n], np.arange(n))
+
+
+def test_tree_expands_unvisited_actions_first_in_order():
+    tree = random_search(jax.random.PRNGKey(3), 20, 4, 4)
+    np.testing.assert_array_equal(tree.children[0], [1, 2, 3, 4])
+    np.testing.assert_array_equal(tree.action[1:5], [0, 1, 2, 3])
+    # Once the root is full, selection descends into one of its children.
+    node, action = tree_lib.select(tree, 1.0)
+    assert 1 <= int(node) <= 4 and int(action) == 0
+
+
+def test_full_tree_is_left_unchanged():
+    tree = random_search(jax.random.PRNGKey(1), 5, 3, 4)
+    assert int(tree.num_nodes) == 5
+    node, action = tree_lib.select(tree, 1.0)
+    grown, child = tree_lib.expand(tree, node, action, jnp.zeros(()), jnp.asarray(1.0))
+    assert int(child) == tree_lib.UNSET
+    backed = tree_lib.backup(grown, child, jnp.asarray(1.0))
+    for before, after in zip(jax.tree.leaves(tree), jax.tree.leaves(backed), strict=True):
+        np.testing.assert_array_equal(before, after)
+
+
+def test_normalised_values_rank_costs_and_ignore_non_finite():
+    tree = tree_lib.init(4, 3, jnp.zeros(()))
+    for action, cost in enumerate((1.0, 3.0, jnp.inf)):
+        tree, child = tree_lib.expand(tree, 0, action, 0.0, cost)
+        tree = tree_lib.backup(tree, child, jnp.asarray(cost))
+    q = np.asarray(tree_lib.normalized_values(tree))
+    # Best finite cost -> 1, worst finite -> 0, +inf counts as the worst value.
+    np.testing.assert_allclose(q[1:], [1.0, 0.0, 0.0])
+    assert float(tree.value_min) == 1.0 and float(tree.value_max) == 3.0
+    scores = np.asarray(tree_lib.ucb_scores(tree, 0, 1.0))
+    np.testing.assert_allclose(scores, q[1:] + np.sqrt(4.0))
+
+
+# ---------------------------------------------------------------------------
+# The planner
+# ---------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def searched(small):
+    """A 40-step search from three random initial states."""
+    planner = SBNC(num_samples=SAMPLES)
+    s0 = small.sample_initial_states(jax.random.PRNGKey(2), 3)
+    return planner, planner.plan(small, s0, key=jax.random.PRNGKey(0), iterations=40)
+
+
+def test_search_tree_invariants(small, searched):
+    planner, result = searched
+    actions = np.asarray(planner.actions)
+    assert result.final.extra.tree.capacity == 41  # plan sized the tree for 40 steps
+    for b in range(3):
+        tree = unbatch(result.final, b).extra.tree
+        n = check_tree(tree)
+        assert n == 41 and int(tree.visits[0]) == 41
+        parent, action = np.asarray(tree.parent)[1:n], np.asarray(tree.action)[1:n]
+        theta, psi = np.asarray(tree.data.theta)[:n], np.asarray(tree.data.psi)[:n]
+        assert theta[0] == np.float32(planner.noise_level) and psi[0] == planner.psi0
+        np.testing.assert_allclose(theta[1:], theta[parent] * actions[action, 0], rtol=1e-6)
+        np.testing.assert_allclose(psi[1:], psi[parent] * actions[action, 1], rtol=1e-6)
+        # Save Best is the lowest node cost, and the root's cost is J(s0, x0) >= it.
+        cost = np.asarray(tree.cost)[:n]
+        assert np.all(np.isfinite(cost))
+        assert float(result.best_cost[b]) == cost.min() == float(result.cost_history[b, -1])
+        assert cost[0] >= cost[1:].min()
+        # The state's iterate is the last expanded node's.
+        np.testing.assert_array_equal(result.final.x[b], tree.data.x[n - 1])
+    history = np.asarray(result.cost_history)
+    assert np.all(np.diff(history, axis=1) <= 0)
+    assert np.all(np.asarray(result.dynamics_evaluations) ==
+                  40 * (SAMPLES + 1) * small.horizon_steps)
+    assert np.isfinite(np.asarray(result.best_x)).all()
+
+
+def test_root_cost_is_the_cost_of_x0(small):
+    planner = SBNC(num_samples=SAMPLES)
+    x0 = jnp.full((small.num_knots, small.nu), 0.3)
+    state = jax.jit(planner.step)(planner.init(small, x0, jax.random.PRNGKey(0)))
+    traj = state.backend.rollout(small, state.params, state.s0, small.knots_to_controls(x0[None]))
+    j0 = small.trajectory_cost(unbatch(traj))
+    np.testing.assert_allclose(float(state.extra.tree.cost[0]), float(j0), rtol=1e-6)
+
+
+def test_search_disabled_is_mppi(small):
+    """One action (1, 1) and psi0 = 0: the tree is a chain of MPPI steps, same keys."""
+    mppi = MPPI(num_samples=SAMPLES, noise_level=0.2)
+    ref = mppi.plan(small, key=jax.random.PRNGKey(5), iterations=25)
+    for ordering in ("immediate", "literal"):
+        sbnc = SBNC(num_samples=SAMPLES, noise_level=0.2, psi0=0.0, actions=((1.0, 1.0),),
+                    action_ordering=ordering)
+        out = sbnc.plan(small, key=jax.random.PRNGKey(5), iterations=25)
+        np.testing.assert_allclose(out.cost_history, ref.cost_history, rtol=1e-6)
+        np.testing.assert_allclose(out.best_x, ref.best_x, rtol=1e-6, atol=1e-7)
+        np.testing.assert_allclose(out.final.x, ref.final.x, rtol=1e-6, atol=1e-7)
+        np.testing.assert_array_equal(out.final.key, ref.final.key)
+        np.testing.assert_array_equal(out.final.extra.tree.depth[0], np.arange(26))
+
+
+def test_action_ordering(small):
+    """Immediate: the action scales the step it triggers; literal: the next one."""
+
+    def first_cost(planner):
+        return float(planner.plan(small, key=jax.random.PRNGKey(1), iterations=1).best_cost[0])
+
+    base = dict(num_samples=SAMPLES, psi0=0.0)
+    grow = ((5.0, 1.0),)
+    immediate = first_cost(SBNC(noise_level=0.05, actions=grow, **base))
+    literal = first_cost(SBNC(noise_level=0.05, actions=grow, action_ordering="literal", **base))
+    assert immediate == first_cost(MPPI(num_samples=SAMPLES, noise_level=0.25))
+    assert literal == first_cost(MPPI(num_samples=SAMPLES, noise_level=0.05))
+    assert immediate != literal
+
+
+def test_theta_and_psi_stay_in_range(small):
+    for scale, end in ((5.0, 1), (0.2, 0)):
+        planner = SBNC(num_samples=2, actions=((scale, scale),))
+        tree = planner.plan(small, iterations=60).final.extra.tree
+        theta, psi = np.asarray(tree.data.theta[0]), np.asarray(tree.data.psi[0])
+        assert np.all(np.isfinite(theta)) and np.all(np.isfinite(psi))
+        assert theta[-1] == np.float32(planner.theta_range[end])
+        assert psi[-1] == np.float32(planner.psi_range[end]) or (end == 0 and psi[-1] < 1e-30)
+        assert np.all((theta >= planner.theta_range[0]) & (theta <= planner.theta_range[1]))
+
+
+def test_deterministic_and_batched_equals_unbatched(small):
+    planner = SBNC(num_samples=SAMPLES, budget=12)
+    s0 = small.sample_initial_states(jax.random.PRNGKey(4), 3)
+    x0 = 0.3 * jax.random.normal(jax.random.PRNGKey(6), (3, small.num_knots, small.nu))
+    key = jax.random.PRNGKey(9)
+    a = planner.plan(small, s0, x0, key=key, iterations=12)
+    b = planner.plan(small, s0, x0, key=key, iterations=12)
+    for leaf_a, leaf_b in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True):
+        np.testing.assert_array_equal(leaf_a, leaf_b)
+    other = planner.plan(small, s0, x0, key=jax.random.PRNGKey(10), iterations=12)
+    assert not np.array_equal(a.best_x, other.best_x)
+
+    @jax.jit
+    def unbatched(s0, x0, key):
+        def body(state, _):
+            state = planner.step(state)
+            return state, state.best_cost
+
+        return jax.lax.scan(body, planner.init(small, x0, key, s0=s0), None, length=12)
+
+    for i, k in enumerate(jax.random.split(key, 3)):
+        state, history = unbatched(unbatch(s0, i), x0[i], k)
+        np.testing.assert_allclose(history, a.cost_history[i], rtol=1e-5)
+        np.testing.assert_allclose(state.best_x, a.best_x[i], rtol=1e-5, atol=1e-6)
+        np.testing.assert_array_equal(state.extra.tree.parent, a.final.extra.tree.parent[i])
+    # The warm start is the root's iterate.
+    np.testing.assert_array_equal(a.final.extra.tree.data.x[:, 0], small.clip_controls(x0))
+
+
+def test_steps_beyond_the_budget_are_safe(small):
+    planner = SBNC(num_samples=SAMPLES, budget=3)
+    step = jax.jit(planner.step)
+    state = planner.init(small, None, jax.random.PRNGKey(0))
+    for _ in range(3):
+        state = step(state)
+    full = state.extra.tree
+    beyond = []
+    for _ in range(4):
+        state = step(state)
+        beyond.append(float(state.best_cost))
+    for before, after in zip(jax.tree.leaves(full), jax.tree.leaves(state.extra.tree),
+                             strict=True):
+        np.testing.assert_array_equal(before, after)
+    assert int(state.iteration) == 7
+    assert int(state.evaluations) == 7 * (SAMPLES + 1) * small.horizon_steps
+    # Each extra step re-evaluates the same selected transition: counted, never stored.
+    assert beyond[0] <= float(np.min(full.cost)) and len(set(beyond)) == 1
+    # plan sizes the tree for any number of iterations instead.
+    assert planner.with_budget(9).budget == 9 and planner.with_budget(3) is planner
+    result = planner.plan(small, iterations=9)
+    assert int(result.final.extra.tree.num_nodes[0]) == 10
+
+
+@pytest.mark.parametrize("iterations", [12, 13])
+def test_rollout_depth(small, iterations):
+    """d = 2: each expansion is followed by two rollout steps, all counted as SBPC steps."""
+    planner = SBNC(num_samples=SAMPLES, rollout_depth=2)
+    result = planner.plan(small, key=jax.random.PRNGKey(3), iterations=iterations)
+    state = unbatch(result.final)
+    expansions = -(-iterations // 3)
+    tree = state.extra.tree
+    pending = () if iterations % 3 == 0 else (expansions,)
+    assert check_tree(tree, pending) == expansions + 1
+    assert int(tree.visits[0]) == expansions + 1 - len(pending)
+    assert int(state.extra.phase) == iterations % 3
+    assert int(state.evaluations) == iterations * (SAMPLES + 1) * small.horizon_steps
+    # Rollout steps take part in Save Best, so it can only beat the nodes' own costs.
+    assert float(state.best_cost) <= float(np.min(tree.cost))
+    # A node's value is the least cost of itself and its rollout.
+    for node in range(1, expansions + 1 - len(pending)):
+        assert float(tree.value_sum[node]) <= float(tree.cost[node])
+
+
+def test_sbnc_escapes_the_cup_where_mppi_is_trapped(point_mass):
+    """theta0 = 0.3 / 8: MPPI slides into the cup (cost ~4); SBNC grows theta and escapes.
+
+    Ten seeds, the tuned N = 64 and the paper's budget of 100 SBPC steps for both. The
+    search uses c = 0.01: with |A| = 9 and 100 steps, c = 1 keeps the tree about three
+    levels deep (a loser's bonus sqrt(N)/n reaches the whole [0, 1] value range after
+    ~sqrt(N) visits), i.e. three SBPC steps on any path, which cannot leave the cup
+    from the zero plan; c = 0.01 lets the search follow the best path 5-7 steps deep.
+    """
+    theta0, seeds = 0.3 / 8, 10
+    s0 = jax.tree.map(lambda a: jnp.broadcast_to(a, (seeds, *a.shape)), point_mass.initial_state())
+    key = jax.random.PRNGKey(0)
+    sbnc = make_planner("sbnc", "point_mass", noise_level=theta0, ucb_c=0.01)
+    mppi = make_planner("mppi", "point_mass", noise_level=theta0)
+    assert sbnc.num_samples == mppi.num_samples == 64
+    ours = np.asarray(sbnc.plan(point_mass, s0, key=key, iterations=100).best_cost)
+    theirs = np.asarray(mppi.plan(point_mass, s0, key=key, iterations=100).best_cost)
+    assert np.sum(ours < 1.0) >= 6, ours
+    assert np.sum(theirs < 1.0) <= 2, theirs
+    assert np.median(theirs) > 3.0, "MPPI should sit in the cup's local minimum"
+
+
+def test_mpc_mode(small):
+    planner = SBNC(num_samples=SAMPLES)
+    result = planner.mpc(small, key=jax.random.PRNGKey(0), steps=2, iterations=4)
+    assert result.controls.shape == (2, small.nu)
+    assert np.isfinite(float(result.episode_cost))
+    assert np.all(np.isfinite(np.asarray(result.plan_costs)))
+    assert int(result.dynamics_evaluations) == 2 * 4 * (SAMPLES + 1) * small.horizon_steps
+
+
+def test_config_and_registry():
+    planner = make_planner("sbnc", "point_mass")
+    assert isinstance(planner, SBNC) and planner.actions == DEFAULT_ACTIONS
+    assert len(DEFAULT_ACTIONS) == 9 and (0.2, 5.0) in DEFAULT_ACTIONS
+    assert planner.noise_level == 0.3 and planner.psi0 == 1.0 and planner.budget == 100
+    bad = [
+        dict(actions=()),
+        dict(actions=((1.0, -1.0),)),
+        dict(actions=((1.0,),)),
+        dict(rollout_action=(0.0, 1.0)),
+        dict(theta_range=(0.0, 1.0)),
+        dict(theta_range=(1.0, 2.0)),
+        dict(psi_range=(0.0, float("inf"))),
+        dict(psi0=-1.0),
+        dict(ucb_c=-1.0),
+        dict(rollout_depth=-1),
+        dict(budget=0),
+        dict(temperature=0.0),
+        dict(action_ordering="later"),
+    ]
+    for overrides in bad:
+        with pytest.raises(ValueError):
+            SBNC(**overrides)
+    assert dataclasses.replace(planner, ucb_c=0.5).ucb_c == 0.5
+
+
+# ---------------------------------------------------------------------------
+# The trace and Fig. 4
+# ---------------------------------------------------------------------------
+
+
+def test_search_trace(searched, tmp_path):
+    _, result = searched
+    state = unbatch(result.final, 1)
+    trace = search_trace(state)
+    assert set(trace) == {"nodes", "best_path"}
+    nodes = trace["nodes"]
+    assert len(nodes) == 41
+    keys = {"id", "parent", "action", "depth", "theta", "psi", "visits", "value", "cost"}
+    assert all(set(node) == keys for node in nodes)
+    assert [node["id"] for node in nodes] == list(range(41))
+    assert nodes[0]["parent"] == -1 and nodes[0]["action"] == -1 and nodes[0]["visits"] == 41
+    # With no rollout a node's value is the mean cost over its subtree (Alg. 1's backup).
+    subtree = {node["id"]: [node["cost"]] for node in nodes}
+    for node in reversed(nodes[1:]):
+        assert node["depth"] == nodes[node["parent"]]["depth"] + 1
+        assert node["visits"] == len(subtree[node["id"]])
+        assert node["value"] == pytest.approx(np.mean(subtree[node["id"]]), rel=1e-5)
+        subtree[node["parent"]] += subtree[node["id"]]
+    path = trace["best_path"]
+    assert path[0] == 0
+    assert nodes[path[-1]]["cost"] == pytest.approx(float(result.best_cost[1]))
+    for a, b in itertools.pairwise(path):
+        assert nodes[b]["parent"] == a
+    with pytest.raises(ValueError, match="unbatched"):
+        search_trace(result.final)
+
+    out = tmp_path / "trace.json"
+    save_trace(trace, out)
+    assert json.loads(out.read_text()) == trace
+    for params in (("theta", "psi"), ("theta",), ("psi",)):
+        png = tmp_path / f"fig4_{'_'.join(params)}.png"
+        plot_search_trace(trace, png, params=params)
+        assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    with pytest.raises(ValueError, match="params"):
+        plot_search_trace(trace, tmp_path / "bad.png", params=("sigma",))
