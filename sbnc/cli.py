@@ -54,11 +54,15 @@ def positive_int(text: str) -> int:
 def configure_jax() -> None:
     """Process-wide JAX settings for command-line runs (never done at import).
 
-    A persistent compilation cache makes a second run of the same command skip the
-    XLA compile, which dominates short CPU runs.
+    On an accelerator a persistent compilation cache lets a second run of the same
+    command skip the XLA compile (tens of seconds for the contact-rich MJX models). On
+    the CPU it stays off: XLA:CPU logs machine-feature errors on every cache hit, and
+    the C rollout backend compiles little.
     """
     import jax
 
+    if jax.default_backend() == "cpu":
+        return
     cache = Path.home() / ".cache" / "sbnc" / "jax"
     jax.config.update("jax_compilation_cache_dir", str(cache))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
@@ -106,6 +110,8 @@ def add_plan_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=0, help="PRNG seed")
     p.add_argument("--backend", choices=BACKEND_NAMES, default=None,
                    help="rollout engine (default auto: MJX with a GPU, MuJoCo's C engine without)")
+    p.add_argument("--prior", default=None,
+                   help="warm-start from a prior checkpoint, e.g. checkpoints/crane_prior.pt")
     p.add_argument("--mode", choices=("plan", "mpc"), default="plan",
                    help="plan: open-loop from s0; mpc: replan every control step")
     p.add_argument("--mpc-steps", type=positive_int, default=20,
@@ -138,12 +144,19 @@ def run_plan(args: argparse.Namespace) -> int:
         overrides["num_samples"] = args.samples
     planner = make_planner(args.planner, args.task, **overrides).with_budget(args.iterations)
     key = jax.random.PRNGKey(args.seed)
+    x0 = None
+    if args.prior:
+        from learning import load_prior
+
+        prior = load_prior(args.prior, task)
+        x0 = prior(task.state_vector(task.initial_state())[None])[0]
     payload: dict[str, Any] = {
         "task": args.task,
         "planner": args.planner,
         "mode": args.mode,
         "iterations": args.iterations,
         "seed": args.seed,
+        "prior": args.prior,
         "config": planner.config_dict(),
         "device": device_description(),
     }
@@ -151,7 +164,7 @@ def run_plan(args: argparse.Namespace) -> int:
     start = time.perf_counter()
     if args.mode == "mpc":
         result = planner.mpc(task, key=key, steps=args.mpc_steps, iterations=args.iterations,
-                             backend=backend, progress=True)
+                             x0=x0, backend=backend, progress=True)
         payload.update(
             dynamics_evaluations=int(result.dynamics_evaluations),
             cost_history=np.asarray(result.plan_costs).tolist(),
@@ -164,7 +177,7 @@ def run_plan(args: argparse.Namespace) -> int:
     else:
         # The same computation as Planner.plan for one state (key split the same way),
         # stepped from Python so the bar can follow each iteration.
-        state = planner.init(task, None, jax.random.split(key, 1)[0], backend=backend)
+        state = planner.init(task, x0, jax.random.split(key, 1)[0], backend=backend)
         step = jax.jit(planner.step)
         history = np.empty(args.iterations)
         for i in trange(args.iterations, desc=f"{args.planner} on {args.task}"):
@@ -208,7 +221,9 @@ def run_plan(args: argparse.Namespace) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     """The ``sbnc`` parser with every subcommand."""
+    from learning.cli import add_selfplay_parser
     from sbnc.experiments.table1 import add_table1_parser
+    from sim2real.evaluate import add_sim2real_parser
 
     parser = OneLineErrorParser(
         prog="sbnc",
@@ -219,6 +234,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     add_plan_parser(sub)
     add_table1_parser(sub)
+    add_selfplay_parser(sub)
+    add_sim2real_parser(sub)
     return parser
 
 

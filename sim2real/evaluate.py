@@ -1,0 +1,324 @@
+"""Sim-to-real evaluation (Fig. 6): pi_LM vs pi_SBPC vs pi_SBPC+LM on f_real.
+
+f_sim is the nominal model; f_real is a seeded set of M models drawn with the task's
+domain randomisation. The prior was trained under f_sim only. Each policy is run from
+held-out initial states under every f_real model (a batch of M x S runs):
+
+- pi_LM: the prior's sequence, rolled out open loop on f_real (a flat curve);
+- pi_SBPC: SBNC from the nominal (zero-prior) plan, its rollouts on f_real (the paper
+  assumes runtime system identification);
+- pi_SBPC+LM: SBNC warm-started from the prior, its rollouts on f_real.
+
+The closed-loop (MPC) version replans every control step on f_real with a small budget
+and applies the first knot; pi_LM then acts as a feedback policy (its plan's first
+knot), pi_SBPC warm-starts from its shifted plan and pi_SBPC+LM from the prior.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import sys
+import time
+from dataclasses import asdict, dataclass, replace
+from functools import partial
+from pathlib import Path
+from typing import Any
+
+POLICIES = ("pi_LM", "pi_SBPC", "pi_SBPC+LM")
+
+
+@dataclass(frozen=True)
+class Sim2RealConfig:
+    """One evaluation (presets fill it; flags override).
+
+    Attributes:
+        checkpoint: the prior's checkpoint (its task is the evaluation's task).
+        models: M, f_real draws.
+        states: S, held-out initial states from rho.
+        iterations: SBNC iterations of the open-loop (planning) evaluation.
+        samples: N of SBNC (None: the task's tuned value).
+        randomize: draw f_real with the task's randomisation; False makes f_real = f_sim.
+        state_noise: add the task's state-estimate noise to what the policies observe.
+        mpc_steps: control steps of a closed-loop episode (0 skips closed loop).
+        mpc_iterations: SBNC iterations per replan in closed loop.
+        seed: seeds f_real, the held-out states and the planners' keys.
+        backend: rollout backend name.
+    """
+
+    checkpoint: str = "checkpoints/crane_prior.pt"
+    models: int = 16
+    states: int = 16
+    iterations: int = 100
+    samples: int | None = None
+    randomize: bool = True
+    state_noise: bool = False
+    mpc_steps: int = 20
+    mpc_iterations: int = 5
+    seed: int = 1000
+    backend: str = "auto"
+
+
+PRESETS: dict[str, Sim2RealConfig] = {
+    # 2 CPU cores, under 10 minutes.
+    "quick": Sim2RealConfig(models=4, states=4, iterations=40, samples=32, mpc_steps=10,
+                            mpc_iterations=3),
+    # The GPU run reported in docs/results.md.
+    "paper": Sim2RealConfig(models=16, states=16, iterations=100, mpc_steps=40,
+                            mpc_iterations=10),
+}
+
+
+def draw_f_real(task, key, models: int, randomize: bool):
+    """M parameter sets: randomised draws, or M copies of the nominal (f_sim) values."""
+    import jax
+    import jax.numpy as jnp
+
+    if not randomize:
+        return jax.tree.map(lambda a: jnp.broadcast_to(a, (models, *a.shape)),
+                            task.nominal_params())
+    return jax.vmap(task.randomize_params)(jax.random.split(key, models))
+
+
+def evaluate(config: Sim2RealConfig, progress: bool = True) -> dict[str, Any]:
+    """Run the open-loop and closed-loop evaluations; returns every raw number."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+    from tqdm.auto import tqdm
+
+    from learning import load_prior, open_loop_cost, read_checkpoint, warm_start
+    from sbnc.backends import get_backend
+    from sbnc.planners import make_planner
+    from sbnc.planners.base import mpc_control_step
+    from sbnc.tasks import get_task
+
+    task_name = read_checkpoint(config.checkpoint)["task"]
+    task = get_task(task_name)
+    prior = load_prior(config.checkpoint, task)
+    backend = get_backend(config.backend)
+    m, s = config.models, config.states
+    k_models, k_states, k_noise, k_plan, k_mpc = jax.random.split(
+        jax.random.PRNGKey(config.seed), 5
+    )
+    real = draw_f_real(task, k_models, m, config.randomize)
+    # Run b = (model b // S, state b % S).
+    params = jax.tree.map(lambda a: jnp.repeat(a, s, axis=0), real)
+    s0 = jax.tree.map(lambda a: jnp.tile(a, (m,) + (1,) * (a.ndim - 1)),
+                      task.sample_initial_states(k_states, s))
+    observed = s0
+    if config.state_noise:
+        observed = jax.vmap(task.state_noise)(jax.random.split(k_noise, m * s), s0)
+    overrides = {} if config.samples is None else {"num_samples": config.samples}
+    planner = make_planner("sbnc", task_name, **overrides)
+    keys = jax.random.split(k_plan, m * s)
+
+    bar = tqdm(total=3 + (3 if config.mpc_steps else 0), desc="sim2real", disable=not progress)
+    x_lm = warm_start(prior, task, observed)
+    # Costs are always measured from the true state under f_real.
+    lm_cost = np.asarray(open_loop_cost(task, s0, x_lm, backend, params))
+    curves = {"pi_LM": np.repeat(lm_cost[:, None], config.iterations, axis=1)}
+    bar.update()
+    finals = {"pi_LM": lm_cost}
+    for name, x0 in (("pi_SBPC", warm_start(None, task, observed)), ("pi_SBPC+LM", x_lm)):
+        result = planner.plan(task, observed, x0, iterations=config.iterations,
+                              params_batch=params, backend=backend, keys=keys)
+        curves[name] = np.asarray(result.cost_history)
+        finals[name] = np.asarray(open_loop_cost(task, s0, result.best_x, backend, params))
+        bar.update()
+
+    closed: dict[str, dict[str, np.ndarray]] = {}
+    if config.mpc_steps:
+        budgets = {"pi_LM": 0, "pi_SBPC": config.mpc_iterations,
+                   "pi_SBPC+LM": config.mpc_iterations}
+        for name, iters in budgets.items():
+            step = jax.jit(jax.vmap(partial(mpc_control_step, planner, task, backend, iters)))
+            carry = (s0, warm_start(None, task, s0), jnp.zeros(m * s, jnp.int32))
+            stage_costs = []
+            for t, key in enumerate(jax.random.split(k_mpc, config.mpc_steps)):
+                state, plan, spent = carry
+                seen = state
+                if config.state_noise:
+                    noise_keys = jax.random.split(jax.random.fold_in(k_noise, t + 1), m * s)
+                    seen = jax.vmap(task.state_noise)(noise_keys, state)
+                if name != "pi_SBPC":
+                    plan = warm_start(prior, task, seen)
+                carry, out = step(params, params, (state, plan, spent),
+                                  jax.random.split(key, m * s), seen)
+                stage_costs.append(np.asarray(out[2]))
+            err, term = _final_error(task, backend, params, carry[0])
+            closed[name] = {
+                "final_error": np.asarray(err),
+                "episode_cost": np.sum(stage_costs, axis=0) + np.asarray(term),
+                "evaluations": np.asarray(carry[2]),
+            }
+            bar.update()
+    bar.close()
+    return {
+        "task": task_name,
+        "config": asdict(config),
+        "planner": planner.with_budget(config.iterations).config_dict(),
+        "curves_all": {k: v.tolist() for k, v in curves.items()},
+        "final_all": {k: v.tolist() for k, v in finals.items()},
+        "closed_loop": {k: {kk: vv.tolist() for kk, vv in v.items()} for k, v in closed.items()},
+    }
+
+
+def _final_error(task, backend, params, state):
+    """(goal error, terminal cost) of each final state, from one zero-length look."""
+    import jax
+    import jax.numpy as jnp
+
+    def one(p, st):
+        # One held step with the current actuation gives the sensor readings at st.
+        ctrl = jnp.broadcast_to(task.nominal_controls()[0], (1, 1, task.nu))
+        traj = backend.rollout(task, p, st, ctrl)
+        sens = traj.sensordata[0, 0]
+        return (task.goal_error(st.qpos, st.qvel, sens),
+                task.terminal_cost(st.qpos, st.qvel, sens))
+
+    return jax.jit(jax.vmap(one))(params, state)
+
+
+def iterations_to_reach(curve, target: float) -> int | None:
+    """1-based first iteration whose mean cost is <= ``target`` (None if never)."""
+    import numpy as np
+
+    hits = np.nonzero(np.asarray(curve) <= target)[0]
+    return int(hits[0]) + 1 if hits.size else None
+
+
+def summarise(raw: dict[str, Any]) -> list[dict[str, Any]]:
+    """One row per policy: final cost (mean, 95% interval), iterations, closed loop."""
+    import numpy as np
+
+    curves = {k: np.asarray(v) for k, v in raw["curves_all"].items()}
+    target = float(curves["pi_SBPC"].mean(axis=0)[-1])
+    rows = []
+    for name in POLICIES:
+        final = np.asarray(raw["final_all"][name])
+        half = 1.96 * final.std() / np.sqrt(final.size)
+        row: dict[str, Any] = {
+            "policy": name,
+            "final_cost": float(final.mean()),
+            "final_cost_ci95": float(half),
+            "iterations_to_pi_SBPC_final": iterations_to_reach(curves[name].mean(axis=0),
+                                                                target),
+        }
+        loop = raw["closed_loop"].get(name)
+        if loop:
+            row["closed_loop_final_error"] = float(np.mean(loop["final_error"]))
+            row["closed_loop_episode_cost"] = float(np.mean(loop["episode_cost"]))
+        rows.append(row)
+    return rows
+
+
+def write_outputs(out_dir: Path, raw: dict[str, Any], rows: list[dict[str, Any]],
+                  meta: dict[str, Any]) -> list[Path]:
+    """Write fig6.png, sim2real.md, sim2real.csv and sim2real.json."""
+    import numpy as np
+
+    from sbnc.cli import write_json
+    from sbnc.plotting import plot_cost_curves
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    curves = {k: np.asarray(v) for k, v in raw["curves_all"].items()}
+    fig = out_dir / "fig6.png"
+    cfg = raw["config"]
+    plot_cost_curves(
+        curves, fig, band="ci95", log_y=True,
+        title=f"{raw['task']} under f_real: {cfg['models']} models x {cfg['states']} states "
+        "(mean, 95% interval)",
+    )
+    fields = list(dict.fromkeys(k for r in rows for k in r))
+    csv_path = out_dir / "sim2real.csv"
+    with csv_path.open("w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=fields)
+        writer.writeheader()
+        writer.writerows(rows)
+    md = [f"Sim-to-real on {raw['task']}: {cfg['models']} f_real models x {cfg['states']} "
+          f"held-out states, {cfg['iterations']} SBNC iterations (open loop); closed loop "
+          f"{cfg['mpc_steps']} control steps x {cfg['mpc_iterations']} iterations per replan.",
+          "", "| policy | final cost (95% CI) | iterations to π_SBPC's final cost | "
+          "closed-loop final error | closed-loop episode cost |", "|---|---|---|---|---|"]
+    for r in rows:
+        its = r["iterations_to_pi_SBPC_final"]
+        md.append(
+            f"| {r['policy']} | {r['final_cost']:.4g} ± {r['final_cost_ci95']:.2g} | "
+            f"{'never' if its is None else its} | "
+            f"{r.get('closed_loop_final_error', float('nan')):.4g} | "
+            f"{r.get('closed_loop_episode_cost', float('nan')):.4g} |"
+        )
+    md_path = out_dir / "sim2real.md"
+    md_path.write_text("\n".join(md) + "\n")
+    json_path = out_dir / "sim2real.json"
+    write_json(json_path, {
+        **meta, **raw, "table": rows,
+        "curves": {k: v.mean(axis=0).tolist() for k, v in curves.items()},
+    })
+    return [fig, md_path, csv_path, json_path]
+
+
+def add_sim2real_parser(sub: argparse._SubParsersAction) -> None:
+    """Register ``sbnc sim2real``."""
+    from sbnc.backends import BACKEND_NAMES
+    from sbnc.cli import positive_int
+
+    p = sub.add_parser(
+        "sim2real",
+        help="evaluate pi_LM, pi_SBPC and pi_SBPC+LM on domain-randomised dynamics (Fig. 6)",
+        description="Plan from held-out states under M domain-randomised models (f_real) "
+        "with the learned prior alone, SBNC alone and SBNC warm-started from the prior; "
+        "write fig6.png, sim2real.md/.csv/.json. A preset fills the defaults; flags "
+        "override it.",
+    )
+    p.add_argument("--preset", choices=tuple(PRESETS), default=None,
+                   help="quick: 2 CPU cores, < 10 min; paper: the GPU run")
+    p.add_argument("--checkpoint", default=None, help="prior checkpoint (its task is used)")
+    p.add_argument("--models", type=positive_int, default=None, help="M f_real models")
+    p.add_argument("--states", type=positive_int, default=None, help="S held-out states")
+    p.add_argument("--iterations", type=positive_int, default=None, help="SBNC iterations")
+    p.add_argument("--samples", type=positive_int, default=None, help="SBNC samples N")
+    p.add_argument("--mpc-steps", type=int, default=None, help="closed-loop steps (0: none)")
+    p.add_argument("--mpc-iterations", type=positive_int, default=None,
+                   help="SBNC iterations per closed-loop replan")
+    p.add_argument("--no-randomize", action="store_true", help="f_real = f_sim (a check)")
+    p.add_argument("--state-noise", action="store_true",
+                   help="policies observe states with the task's estimate noise")
+    p.add_argument("--seed", type=int, default=None)
+    p.add_argument("--backend", choices=BACKEND_NAMES, default=None)
+    p.add_argument("--out", default="results/sim2real", help="output folder")
+    p.set_defaults(func=run_sim2real_command)
+
+
+def run_sim2real_command(args: argparse.Namespace) -> int:
+    """Run ``sbnc sim2real`` from parsed arguments."""
+    from sbnc.cli import device_description
+    from sbnc.experiments.table1 import git_commit
+
+    config = PRESETS[args.preset] if args.preset else Sim2RealConfig()
+    for field in ("checkpoint", "models", "states", "iterations", "samples", "mpc_steps",
+                  "mpc_iterations", "seed", "backend"):
+        value = getattr(args, field)
+        if value is not None:
+            config = replace(config, **{field: value})
+    if args.mpc_steps is not None and args.mpc_steps < 0:
+        raise ValueError(f"--mpc-steps must be >= 0, got {args.mpc_steps}")
+    config = replace(config, randomize=not args.no_randomize,
+                     state_noise=args.state_noise or config.state_noise)
+    if not Path(config.checkpoint).is_file():
+        raise ValueError(f"checkpoint {config.checkpoint!r} does not exist")
+    start = time.perf_counter()
+    raw = evaluate(config)
+    meta = {
+        "command": " ".join(["sbnc", *sys.argv[1:]]),
+        "commit": git_commit(),
+        "device": device_description(),
+        "wall_s": time.perf_counter() - start,
+    }
+    rows = summarise(raw)
+    out_dir = Path(args.out)
+    written = write_outputs(out_dir, raw, rows, meta)
+    print((out_dir / "sim2real.md").read_text())
+    print("wrote " + ", ".join(str(p) for p in written))
+    return 0

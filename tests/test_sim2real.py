@@ -1,0 +1,78 @@
+"""The sim-to-real evaluation on the pendulum: files, policies, pi_LM flat, f_real = f_sim."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import jax
+import numpy as np
+import pytest
+import torch
+
+from learning import Prior, open_loop_cost
+from learning.checkpoint import make_checkpoint, save_checkpoint
+from sbnc.cli import main
+from sbnc.tasks import get_task
+from sim2real.evaluate import POLICIES, draw_f_real
+
+
+@pytest.fixture(scope="module")
+def checkpoint(tmp_path_factory):
+    """A small prior with non-zero weights (so pi_LM differs from the nominal plan)."""
+    task = get_task("pendulum")
+    prior = Prior.zero(task, hidden=(8,), seed=0)
+    gen = torch.Generator().manual_seed(1)
+    with torch.no_grad():
+        for p in prior.net.parameters():
+            p.add_(0.3 * torch.randn(p.shape, generator=gen))
+    path = tmp_path_factory.mktemp("ckpt") / "prior.pt"
+    save_checkpoint(path, make_checkpoint(prior, iteration=1))
+    return path
+
+
+def test_sim2real_quick_path_writes_every_file(checkpoint, tmp_path):
+    out = tmp_path / "s2r"
+    code = main(["sim2real", "--checkpoint", str(checkpoint), "--models", "2", "--states", "2",
+                 "--iterations", "5", "--samples", "8", "--mpc-steps", "3",
+                 "--mpc-iterations", "2", "--out", str(out)])
+    assert code == 0
+    for name in ("fig6.png", "sim2real.md", "sim2real.csv", "sim2real.json"):
+        assert (out / name).is_file(), name
+    assert (out / "fig6.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    with (out / "sim2real.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    assert [r["policy"] for r in rows] == list(POLICIES)
+    for r in rows:
+        assert np.isfinite(float(r["final_cost"]))
+        assert np.isfinite(float(r["closed_loop_final_error"]))
+    data = json.loads((out / "sim2real.json").read_text())
+    assert set(data["curves"]) == set(POLICIES)
+    for key in ("command", "commit", "device"):
+        assert key in data
+    lm = np.asarray(data["curves_all"]["pi_LM"])
+    assert lm.shape == (4, 5)
+    # pi_LM does not iterate: each run's curve is one constant, its open-loop cost.
+    np.testing.assert_array_equal(lm, lm[:, :1].repeat(5, axis=1))
+    np.testing.assert_allclose(lm[:, 0], data["final_all"]["pi_LM"], rtol=1e-6)
+    for name in ("pi_SBPC", "pi_SBPC+LM"):
+        curve = np.asarray(data["curves_all"][name])
+        assert np.all(np.diff(curve, axis=1) <= 0)
+    # The SBNC runs under f_real: different models give different costs for one state.
+    sbpc = np.asarray(data["final_all"]["pi_SBPC"])
+    assert sbpc[0] != sbpc[2]
+
+
+def test_one_model_without_randomisation_is_f_sim_exactly():
+    task = get_task("pendulum")
+    real = draw_f_real(task, jax.random.PRNGKey(0), 1, randomize=False)
+    nominal = task.nominal_params()
+    assert set(real) == set(nominal)
+    for name, value in nominal.items():
+        np.testing.assert_array_equal(real[name][0], value)
+    s0 = task.sample_initial_states(jax.random.PRNGKey(1), 1)
+    x = task.nominal_controls()[None] + 0.3
+    np.testing.assert_array_equal(open_loop_cost(task, s0, x, params_batch=real),
+                                  open_loop_cost(task, s0, x))
+    randomised = draw_f_real(task, jax.random.PRNGKey(0), 3, randomize=True)
+    assert not np.allclose(randomised["dof_damping"][0], nominal["dof_damping"])
