@@ -64,8 +64,8 @@ PRESETS: dict[str, Sim2RealConfig] = {
     "quick": Sim2RealConfig(models=4, states=4, iterations=40, samples=32, mpc_steps=10,
                             mpc_iterations=3),
     # The GPU run reported in docs/results.md.
-    "paper": Sim2RealConfig(models=16, states=16, iterations=100, mpc_steps=40,
-                            mpc_iterations=10),
+    "paper": Sim2RealConfig(models=16, states=16, iterations=100, mpc_steps=20,
+                            mpc_iterations=5),
 }
 
 

@@ -47,8 +47,8 @@ class Table1Config:
 
 
 PRESETS: dict[str, Table1Config] = {
-    # 2 CPU cores, under 10 minutes: the crane, two seeds, 32 samples.
-    "quick": Table1Config(task="crane", seeds=2, samples=32),
+    # 2 CPU cores, under 10 minutes (about 2 measured): the crane, 3 seeds, 64 samples.
+    "quick": Table1Config(task="crane", seeds=3, samples=64),
     # The paper's sweep, for the GPU.
     "paper": Table1Config(seeds=5),
 }

@@ -367,12 +367,13 @@ class Planner:
         backend = default_backend() if backend is None else backend
         keys = jax.random.split(jax.random.PRNGKey(0) if key is None else key, steps)
         carry = (s0, x0, jnp.zeros((), jnp.int32))
+        planner = self.with_budget(iterations)
         outs = []
         # A Python loop over one jitted control step: each replan is a full jitted
         # plan, so the loop costs nothing measurable and gives a progress bar.
         for i in tqdm(range(steps), desc=f"mpc {self.name}", disable=not progress, leave=False):
-            carry, out = _mpc_step(self, task, backend, iterations, params, real_params, carry,
-                                   keys[i])
+            carry, out = _mpc_step(planner, task, backend, iterations, params, real_params,
+                                   carry, keys[i])
             outs.append(out)
         s_last, _, spent = carry
         states, controls, stages, plan_costs, sens = jax.tree.map(lambda *a: jnp.stack(a), *outs)

@@ -37,6 +37,22 @@ TUNED: dict[tuple[str, str], dict[str, Any]] = {
     ("point_mass", "mppi"): {"noise_level": 0.3, "temperature": 0.1},
 }
 
+# SBNC: theta0 = 0.3 and psi0 = 1 (the paper's, the class defaults); lambda as the task's
+# MPPI. The UCB constant is tuned here: with node values normalised to [0, 1], the
+# paper's c = 1 keeps revisiting a child until it holds about sqrt(N) of its parent's N
+# visits, so 100 expansions over 9 actions build a tree only 3 levels deep (3 SBPC steps
+# on any path). c = 0.01 follows the best path 5-7 levels deep and finds the point
+# mass's low-cost basin from theta0 = 0.3/8 in 7 of 10 seeds, against 0 of 10 with
+# c = 1 (tests/test_sbnc.py; docs/results.md).
+SBNC_UCB_C = 0.01
+TUNED |= {
+    (task, "sbnc"): {
+        "temperature": TUNED.get((task, "mppi"), {}).get("temperature", 0.1),
+        "ucb_c": SBNC_UCB_C,
+    }
+    for task in TASK_SAMPLES
+}
+
 
 def tuned_settings(task: str, planner: str) -> dict[str, Any]:
     """The constructor arguments of ``planner`` tuned for ``task`` (N included)."""
