@@ -24,11 +24,13 @@ for stage in "$@"; do
                 && cp "$OUT/res/selfplay/checkpoints/best.pt" "$OUT/res/crane_prior.pt" ;;
     sim2real) run sbnc sim2real --preset paper --checkpoint "$OUT/res/crane_prior.pt" \
                 --out "$OUT/res/sim2real" ;;
-    bench-planners) run python3 benchmarks/bench_planners.py --tasks crane cube \
+    bench-planners) run python3 benchmarks/bench_planners.py --tasks crane cube --repeats 2 \
                       --samples 128 1024 --json "$OUT/res/bench_planners.json" ;;
-    bench-sbnc) run python3 benchmarks/bench_sbnc.py --task crane cube --batch 1 256 \
+    bench-sbnc) run python3 benchmarks/bench_sbnc.py --task crane cube --batch 1 256 --repeats 1 \
                   --json "$OUT/res/bench_sbnc.json" ;;
-    bench-selfplay) run python3 benchmarks/bench_selfplay.py --json "$OUT/res/bench_selfplay.json" ;;
+    bench-selfplay) run python3 benchmarks/bench_selfplay.py --states 1024 --batch-size 1024 \
+                      --iterations 100 --samples 64 --device cuda --repeats 1 \
+                      --json "$OUT/res/bench_selfplay.json" ;;
     *) echo "unknown stage $stage"; exit 2 ;;
   esac
 done
