@@ -25,6 +25,7 @@ _OVERRIDES: dict[str, str] = {
     "seed": "seed",
     "backend": "backend",
     "aggregate": "aggregate",
+    "ddp": "ddp",
 }
 
 
@@ -48,7 +49,7 @@ def add_selfplay_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--task", default="crane", choices=TASK_NAMES, help="task name (crane)")
     p.add_argument("--preset", default="quick", choices=tuple(PRESETS),
-                   help="quick: 2 CPU cores, < 10 min; paper: one GPU, N_D = 2048, N_l = 8")
+                   help="quick: 2 CPU cores, < 10 min; paper: one GPU, N_D = 1024, N_l = 5")
     p.add_argument("--out", required=True, help="run folder, e.g. runs/crane")
     p.add_argument("--resume", action="store_true",
                    help="continue the run in --out from its latest checkpoint (starts fresh "
@@ -75,6 +76,9 @@ def add_selfplay_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=None, help="seed (>= 0) of every random stream")
     p.add_argument("--backend", default=None, choices=BACKEND_NAMES,
                    help="rollout backend (the planners' default if omitted)")
+    p.add_argument("--ddp", default=None, action=argparse.BooleanOptionalAction,
+                   help="train the prior with DDP over every GPU when several are visible "
+                   "(default) or on one device")
     p.add_argument("--device", default=None,
                    help="torch device of the prior (cuda if available, else cpu)")
     p.add_argument("--json", dest="json_path", default=None,
