@@ -38,6 +38,9 @@ class SelfPlayConfig:
         val_fraction: share of each dataset held out for validation.
         seed: the run's seed (>= 0); every random stream derives from it.
         backend: rollout backend name; None for the planners' default.
+        ddp: train the prior data-parallel (PyTorch DDP) over every GPU when it is on a
+            GPU and several are visible; an execution setting, since the weights match
+            single-device training up to float rounding.
     """
 
     task: str = "crane"
@@ -58,6 +61,7 @@ class SelfPlayConfig:
     val_fraction: float = 0.1
     seed: int = 0
     backend: str | None = None
+    ddp: bool = True
 
     def __post_init__(self) -> None:
         if self.task not in TASK_NAMES:

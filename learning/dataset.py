@@ -1,15 +1,17 @@
 """Self-play datasets D^l of eq. (12): initial states and the plans SBPC+LM found for them.
 
 States are planned in chunks of a fixed batch size, one jitted ``plan`` call per chunk
-(the last chunk is padded, so every call has the same shape and compiles once). A
-dataset is saved as an ``.npz`` file together with the planner configuration and the
-run configuration that produced it, so that a run can be audited or re-trained.
+(the last chunk is padded, so every call has the same shape and compiles once), which
+``plan`` shards over every local device. A dataset is saved as an ``.npz`` file together
+with the planner configuration and the run configuration that produced it, so that a run
+can be audited or re-trained.
 """
 
 from __future__ import annotations
 
 import io
 import json
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -48,6 +50,7 @@ def plan_states(
     batch_size: int,
     backend: Any = None,
     desc: str | None = None,
+    devices: Sequence[jax.Device] | None = None,
 ) -> Plans:
     """Plan every state with ``planner`` warm-started from ``prior``, chunk by chunk.
 
@@ -61,6 +64,8 @@ def plan_states(
         batch_size: states per ``plan`` call.
         backend: rollout backend; None for the planner's default.
         desc: progress-bar label; None hides the bar.
+        devices: the devices each chunk is sharded over (see ``Planner.plan``); default
+            every local device. ``batch_size`` need not be a multiple of their number.
 
     Returns:
         Host arrays with batch axis B.
@@ -76,7 +81,7 @@ def plan_states(
         idx = jnp.asarray(np.where(positions < total, positions, start))
         chunk = jax.tree.map(lambda a, idx=idx: a[idx], s0)
         result = planner.plan(task, chunk, warm_start(prior, task, chunk), iterations=iterations,
-                              backend=backend, keys=keys[idx])
+                              backend=backend, keys=keys[idx], devices=devices)
         keep = min(batch_size, total - start)
         outputs.append(jax.tree.map(lambda a, keep=keep: np.asarray(a[:keep]),
                                     (result.best_x, result.best_cost, result.cost_history)))

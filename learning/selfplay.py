@@ -58,7 +58,7 @@ from learning.checkpoint import (
 from learning.config import SelfPlayConfig
 from learning.dataset import Dataset, load_dataset, plan_states, save_dataset, validation_mask
 from learning.prior import Prior, state_statistics
-from learning.train import fit, make_optimizer
+from learning.train import data_parallel_size, fit, make_optimizer
 from sbnc.backends import default_backend, get_backend
 from sbnc.planners import make_planner
 from sbnc.tasks import ModelParams, SimState, Task, get_task
@@ -148,8 +148,9 @@ def _check_resumable(checkpoint: dict[str, Any], path: Path, task: Task,
     """Raise CheckpointMismatchError unless ``config`` continues the stored run."""
     check_compatible(checkpoint, path, task)
     stored, now = checkpoint.get("config", {}), config.to_dict()
+    # Neither the run's length nor how the prior is trained (DDP or not) defines the run.
     diffs = [f"{k} {stored.get(k)!r} (checkpoint) vs {v!r} (now)" for k, v in now.items()
-             if k != "learning_iterations" and stored.get(k) != v]
+             if k not in ("learning_iterations", "ddp") and stored.get(k) != v]
     if diffs:
         raise CheckpointMismatchError(
             f"cannot resume from {path}: its run configuration differs: {'; '.join(diffs)}"
@@ -358,6 +359,7 @@ class SelfPlay:
             torch.Generator().manual_seed(_torch_seed(cfg.seed, iteration, _TRAIN)),
             max_epochs=cfg.max_epochs, batch_size=cfg.train_batch_size, patience=cfg.patience,
             on_epoch=on_epoch, desc=f"train pi_LM^{iteration}" if self.progress else None,
+            world_size=data_parallel_size(self.device, cfg.ddp),
         )
         train_s = time.perf_counter() - start
 

@@ -11,6 +11,12 @@ time 0, zero activations and warm start, mocap bodies at their model poses, whic
 ``mujoco.rollout`` restores for every rollout) with qpos and qvel replaced. The callback
 has no derivative rule, so rollouts cannot be differentiated through (no planner does).
 
+Under a batch sharded over several devices (``Planner.plan`` with ``devices``), the callback
+keeps its bulk semantics: XLA gathers its inputs to the first device, runs it once on the
+whole batch and splits its output again (compiling such a plan logs "Involuntary full
+rematerialization" warnings for these copies). The rollouts still run as one call on the
+host's thread pool, the resource that limits them, and the plans match unsharded ones.
+
 Where MuJoCo's C and MJX implementations differ, so do the backends: under the
 ``implicitfast`` integrator the C engine keeps only the velocity derivatives within one
 kinematic tree, so actuators or tendons that join two trees (the crane's cable between

@@ -64,8 +64,15 @@ def git_commit() -> str:
         return "unknown"
 
 
-def run_sweep(config: Table1Config, progress: bool = True) -> dict[str, Any]:
+def run_sweep(config: Table1Config, progress: bool = True,
+              overrides: dict[str, dict[str, Any]] | None = None) -> dict[str, Any]:
     """Plan every (planner, theta0, seed) and return the raw numbers.
+
+    Args:
+        config: what to run.
+        progress: show a progress bar over planners.
+        overrides: planner name -> constructor fields replacing the tuned ones
+            (e.g. ``{"sbnc": {"ucb_c": 1.0}}`` for an ablation).
 
     Returns:
         A dict with ``final`` (planner -> [theta][seed] final cost), ``history``
@@ -93,8 +100,9 @@ def run_sweep(config: Table1Config, progress: bool = True) -> dict[str, Any]:
     bar = tqdm(config.planners, desc=f"table1 {config.task}", disable=not progress)
     for name in bar:
         bar.set_postfix_str(name)
-        overrides = {} if config.samples is None else {"num_samples": config.samples}
-        planner = make_planner(name, config.task, **overrides)
+        fields = {} if config.samples is None else {"num_samples": config.samples}
+        fields.update((overrides or {}).get(name, {}))
+        planner = make_planner(name, config.task, **fields)
         keys = jax.vmap(lambda s: jax.random.fold_in(jax.random.PRNGKey(s), 0))(
             jnp.tile(jnp.arange(seeds), len(thetas))
         )

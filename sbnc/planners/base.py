@@ -11,12 +11,15 @@ methods are compared at equal cost.
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import partial
 from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from tqdm.auto import tqdm
 
 from sbnc.backends import default_backend
@@ -292,8 +295,13 @@ class Planner:
         backend: Any = None,
         noise_level_batch: Array | None = None,
         keys: Array | None = None,
+        devices: Sequence[jax.Device] | None = None,
     ) -> PlanResult:
-        """Plan a batch of initial states in one jitted call.
+        """Plan a batch of initial states in one jitted call, sharded over devices.
+
+        With several devices the batch is split along its axis over a one-axis mesh
+        (``"batch"``) and the same jitted program runs on every shard. Each state keeps
+        its own key, so a state's plan does not depend on the device count.
 
         Args:
             task: the task.
@@ -307,9 +315,13 @@ class Planner:
                 one (Table I sweeps theta0 this way in one compiled call).
             keys: one PRNG key per state, (B, 2), used instead of splitting ``key``
                 (e.g. the same seed's key for every theta0 of a sweep).
+            devices: the devices to shard the batch over; default every local device.
+                At most B are used; with one device nothing is sharded.
 
         Returns:
-            A :class:`PlanResult` with batch axis B.
+            A :class:`PlanResult` with batch axis B. With several devices its arrays
+            (``final`` included) are sharded along that axis when B is a multiple of the
+            device count, and replicated over the devices otherwise.
         """
         if not (isinstance(iterations, int) and iterations >= 1):
             raise ValueError(f"iterations must be an integer >= 1, got {iterations!r}")
@@ -327,8 +339,34 @@ class Planner:
         if keys is None:
             keys = jax.random.split(jax.random.PRNGKey(0) if key is None else key, batch)
         backend = default_backend() if backend is None else backend
-        return _plan_batch(self.with_budget(iterations), task, backend, iterations, s0_batch,
-                           x0_batch, keys, params_batch, noise_level_batch)
+        inputs = (s0_batch, x0_batch, keys, params_batch, noise_level_batch)
+        used = list(jax.local_devices() if devices is None else devices)[:batch]
+        if not used:
+            raise ValueError("devices must hold at least one device")
+        if len(used) == 1:
+            if devices is not None:
+                inputs = jax.device_put(inputs, used[0])
+            return _plan_batch(self.with_budget(iterations), task, backend, iterations, *inputs)
+        mesh = Mesh(np.asarray(used), ("batch",))
+        split = NamedSharding(mesh, PartitionSpec("batch"))
+        padded = -(-batch // len(used)) * len(used)
+        if padded != batch:
+            # Repeats of the last state fill every shard to the same size; they are planned
+            # like the others (from their own copy of its key) and dropped below.
+            inputs = _take(inputs, np.minimum(np.arange(padded), batch - 1))
+        result = _plan_batch(self.with_budget(iterations), task, backend, iterations,
+                             *jax.device_put(inputs, split))
+        arrays = result._replace(iterations=None)
+        if padded == batch:
+            # Outputs that are equal for every state (iteration counts, budgets) come out
+            # replicated; splitting them too gives every array the same layout.
+            arrays = jax.device_put(arrays, split)
+        else:
+            # JAX cannot split an axis unevenly over a mesh, so the trimmed arrays are
+            # replicated over its devices instead.
+            arrays = jax.device_put(_take(arrays, np.arange(batch)),
+                                    NamedSharding(mesh, PartitionSpec()))
+        return arrays._replace(iterations=iterations)
 
     def mpc(
         self,
@@ -386,6 +424,12 @@ class Planner:
             plan_costs=plan_costs,
             dynamics_evaluations=spent,
         )
+
+
+@jax.jit
+def _take(tree: Any, idx: Array) -> Any:
+    """Rows ``idx`` of every array of a pytree, in one dispatch."""
+    return jax.tree.map(lambda a: a[idx], tree)
 
 
 @partial(jax.jit, static_argnums=(0, 1, 2, 3))

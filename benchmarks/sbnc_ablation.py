@@ -1,0 +1,58 @@
+"""SBNC ablation: final cost-to-go vs the UCB constant and the rollout depth.
+
+Runs the Table I sweep for SBNC alone with each variant and prints mean final cost per
+theta0, the average and its spread across theta0 (as in Table I).
+
+Example:
+    python benchmarks/sbnc_ablation.py --task crane --thetas 0.075 0.3 1.2 --seeds 3 \\
+        --ucb-c 1 0.01 0 --rollout-depth 0 4 --json ablation.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import json
+from pathlib import Path
+
+import numpy as np
+
+from sbnc.experiments.table1 import Table1Config, run_sweep
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--task", default="crane")
+    parser.add_argument("--thetas", nargs="+", type=float, default=[0.075, 0.3, 1.2])
+    parser.add_argument("--seeds", type=int, default=3)
+    parser.add_argument("--iterations", type=int, default=100)
+    parser.add_argument("--samples", type=int, default=None)
+    parser.add_argument("--ucb-c", nargs="+", type=float, default=[1.0, 0.01, 0.0])
+    parser.add_argument("--rollout-depth", nargs="+", type=int, default=[0])
+    parser.add_argument("--backend", default="auto")
+    parser.add_argument("--json", default=None)
+    args = parser.parse_args()
+
+    config = Table1Config(task=args.task, thetas=tuple(args.thetas), seeds=args.seeds,
+                          iterations=args.iterations, samples=args.samples,
+                          planners=("sbnc",), backend=args.backend)
+    rows = []
+    print(f"{'ucb_c':>6} {'depth':>5} " + " ".join(f"{t:>9g}" for t in args.thetas)
+          + f" {'average':>9} {'spread':>9} {'max depth':>9}")
+    for c, depth in itertools.product(args.ucb_c, args.rollout_depth):
+        raw = run_sweep(config, progress=False,
+                        overrides={"sbnc": {"ucb_c": c, "rollout_depth": depth}})
+        means = np.asarray(raw["final"]["sbnc"]).mean(axis=1)
+        max_depth = max(node["depth"] for node in raw["trace"]["nodes"])
+        row = dict(ucb_c=c, rollout_depth=depth, thetas=args.thetas, means=means.tolist(),
+                   average=float(means.mean()), spread=float(means.std()),
+                   trace_max_depth=max_depth)
+        rows.append(row)
+        print(f"{c:>6g} {depth:>5d} " + " ".join(f"{m:>9.4g}" for m in means)
+              + f" {row['average']:>9.4g} {row['spread']:>9.3g} {max_depth:>9d}", flush=True)
+    if args.json:
+        Path(args.json).write_text(json.dumps(dict(config=config.__dict__, rows=rows), indent=2))
+
+
+if __name__ == "__main__":
+    main()
