@@ -16,7 +16,6 @@ import json
 import os
 import platform
 import statistics
-import subprocess
 import time
 from pathlib import Path
 
@@ -25,6 +24,7 @@ import jax.numpy as jnp
 
 from sbnc.backends import BACKEND_NAMES, get_backend
 from sbnc.planners import PLANNER_NAMES, make_planner
+from sbnc.provenance import git_commit
 from sbnc.tasks import get_task
 
 
@@ -68,14 +68,6 @@ def bench_task(task_name: str, samples: int, planners: list[str], iterations: in
                          compile_s=first - total, iteration_s=per_iter,
                          steps_per_s=steps / per_iter, ratio=per_iter / rollout_s))
     return rows
-
-
-def git_commit() -> str:
-    try:
-        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
-                              text=True, check=True).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
 
 
 def main() -> None:

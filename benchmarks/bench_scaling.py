@@ -30,10 +30,10 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from learning.checkpoint import git_commit
 from sbnc.backends import BACKEND_NAMES, default_backend, get_backend
-from sbnc.cli import device_description, positive_int
+from sbnc.cli import positive_int
 from sbnc.planners import PLANNER_NAMES, make_planner
+from sbnc.provenance import device_description, git_commit
 from sbnc.tasks import TASK_NAMES, get_task
 
 

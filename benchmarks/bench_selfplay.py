@@ -27,13 +27,13 @@ import jax
 import numpy as np
 import torch
 
-from learning.checkpoint import git_commit
 from learning.dataset import plan_states
 from learning.prior import Prior
 from learning.train import fit, make_optimizer
 from sbnc.backends import BACKEND_NAMES, default_backend, get_backend
-from sbnc.cli import device_description, positive_int
+from sbnc.cli import positive_int
 from sbnc.planners import PLANNER_NAMES, make_planner
+from sbnc.provenance import device_description, git_commit
 from sbnc.tasks import TASK_NAMES, get_task
 
 

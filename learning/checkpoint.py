@@ -23,7 +23,6 @@ from __future__ import annotations
 import contextlib
 import io
 import os
-import subprocess
 import uuid
 from collections.abc import Callable
 from pathlib import Path
@@ -33,6 +32,7 @@ import torch
 
 import sbnc
 from learning.prior import Prior, PriorNet
+from sbnc.provenance import git_commit
 
 FORMAT = "sbnc-prior-checkpoint"
 FORMAT_VERSION = 1
@@ -75,22 +75,6 @@ def write_atomic(path: str | Path, write: Callable[[IO[bytes]], None]) -> None:
         os.fsync(dir_fd)
     finally:
         os.close(dir_fd)
-
-
-def git_commit() -> str | None:
-    """The commit of the source tree this package runs from, or None outside git."""
-    try:
-        out = subprocess.run(
-            ["git", "rev-parse", "HEAD"],
-            cwd=Path(__file__).resolve().parent,
-            capture_output=True,
-            text=True,
-            timeout=10,
-            check=True,
-        )
-    except (OSError, subprocess.SubprocessError):
-        return None
-    return out.stdout.strip() or None
 
 
 def make_checkpoint(

@@ -90,7 +90,8 @@ def run_selfplay_command(args: argparse.Namespace) -> int:
     """Run ``sbnc selfplay``; returns the exit code (bad input raises ValueError)."""
     from learning.config import preset
     from learning.selfplay import run_selfplay
-    from sbnc.cli import device_description, write_json
+    from sbnc.cli import write_json
+    from sbnc.provenance import device_description
 
     overrides: dict[str, Any] = {
         field: getattr(args, option) for option, field in _OVERRIDES.items()

@@ -19,6 +19,7 @@ with contextlib.redirect_stdout(io.StringIO()):
 
 from sbnc.backends import BACKEND_NAMES
 from sbnc.planners import PLANNER_NAMES
+from sbnc.provenance import device_description
 from sbnc.tasks import TASK_NAMES
 
 
@@ -66,18 +67,6 @@ def configure_jax() -> None:
     cache = Path.home() / ".cache" / "sbnc" / "jax"
     jax.config.update("jax_compilation_cache_dir", str(cache))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
-
-
-def device_description() -> str:
-    """The JAX device the run used, e.g. ``cpu (2 cores)`` or ``NVIDIA H100 80GB HBM3``."""
-    import os
-
-    import jax
-
-    dev = jax.devices()[0]
-    if dev.platform == "cpu":
-        return f"cpu ({os.cpu_count()} cores)"
-    return str(getattr(dev, "device_kind", dev.platform))
 
 
 def write_json(path: str | Path, payload: dict[str, Any]) -> None:

@@ -293,8 +293,7 @@ def add_sim2real_parser(sub: argparse._SubParsersAction) -> None:
 
 def run_sim2real_command(args: argparse.Namespace) -> int:
     """Run ``sbnc sim2real`` from parsed arguments."""
-    from sbnc.cli import device_description
-    from sbnc.experiments.table1 import git_commit
+    from sbnc.provenance import device_description, git_commit
 
     config = PRESETS[args.preset] if args.preset else Sim2RealConfig()
     for field in ("checkpoint", "models", "states", "iterations", "samples", "mpc_steps",
@@ -308,11 +307,13 @@ def run_sim2real_command(args: argparse.Namespace) -> int:
                      state_noise=args.state_noise or config.state_noise)
     if not Path(config.checkpoint).is_file():
         raise ValueError(f"checkpoint {config.checkpoint!r} does not exist")
+    # The commit is read before the run, so it names the code that ran.
+    commit = git_commit()
     start = time.perf_counter()
     raw = evaluate(config)
     meta = {
         "command": " ".join(["sbnc", *sys.argv[1:]]),
-        "commit": git_commit(),
+        "commit": commit,
         "device": device_description(),
         "wall_s": time.perf_counter() - start,
     }

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import argparse
 import csv
-import subprocess
 import sys
 import time
 from dataclasses import dataclass, replace
@@ -52,16 +51,6 @@ PRESETS: dict[str, Table1Config] = {
     # The paper's sweep, for the GPU.
     "paper": Table1Config(seeds=5),
 }
-
-
-def git_commit() -> str:
-    """The checkout's commit hash, or "unknown" outside a git checkout."""
-    try:
-        out = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
-                             check=True, cwd=Path(__file__).resolve().parent)
-        return out.stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
 
 
 def run_sweep(config: Table1Config, progress: bool = True,
@@ -239,7 +228,7 @@ def add_table1_parser(sub: argparse._SubParsersAction) -> None:
 
 def run_table1_command(args: argparse.Namespace) -> int:
     """Run ``sbnc table1`` from parsed arguments."""
-    from sbnc.cli import device_description
+    from sbnc.provenance import device_description, git_commit
 
     config = PRESETS[args.preset] if args.preset else Table1Config()
     for field in ("task", "seeds", "iterations", "samples", "backend"):
@@ -251,11 +240,13 @@ def run_table1_command(args: argparse.Namespace) -> int:
     if args.planners is not None:
         config = replace(config, planners=tuple(dict.fromkeys(args.planners)))
     out_dir = Path(args.out or f"results/table1-{config.task}")
+    # The commit is read before the run, so it names the code that ran.
+    commit = git_commit()
     start = time.perf_counter()
     raw = run_sweep(config)
     meta = {
         "command": " ".join(["sbnc", *sys.argv[1:]]) if sys.argv else "sbnc table1",
-        "commit": git_commit(),
+        "commit": commit,
         "device": device_description(),
         "seeds": list(range(config.seeds)),
         "total_wall_s": time.perf_counter() - start,
