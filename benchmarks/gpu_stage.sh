@@ -11,7 +11,8 @@ if [ ! -d /tmp/site/mujoco ]; then
     --target /tmp/site .whl/*.whl || exit 1
 fi
 export PYTHONPATH=/tmp/site:$PWD
-run() { echo "== $(date +%T) $*"; /usr/bin/time -f "   [%e s]" "$@" 2>&1 | grep -v "it/s\]" ; }
+# Bash's own clock: /usr/bin/time cannot run the shell function below.
+run() { echo "== $(date +%T) $*"; local t0=$SECONDS; "$@" 2>&1 | grep -v "it/s\]"; echo "   [$((SECONDS - t0)) s]"; }
 sbnc() { python3 -c "import sys; from sbnc.cli import main; sys.exit(main())" "$@"; }
 for stage in "$@"; do
   case "$stage" in
