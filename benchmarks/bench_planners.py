@@ -16,11 +16,11 @@ import json
 import os
 import platform
 import statistics
-import time
 from pathlib import Path
 
 import jax
 import jax.numpy as jnp
+from common import first_call_then_repeats
 
 from sbnc.backends import BACKEND_NAMES, get_backend
 from sbnc.planners import PLANNER_NAMES, make_planner
@@ -30,14 +30,7 @@ from sbnc.tasks import get_task
 
 def timed(fn, repeats: int) -> tuple[float, float]:
     """(first-call seconds, median seconds of ``repeats`` further calls) of ``fn()``."""
-    start = time.perf_counter()
-    jax.block_until_ready(fn())
-    first = time.perf_counter() - start
-    runs = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        jax.block_until_ready(fn())
-        runs.append(time.perf_counter() - start)
+    first, _, runs = first_call_then_repeats(fn, repeats)
     return first, statistics.median(runs)
 
 

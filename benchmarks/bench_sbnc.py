@@ -20,6 +20,7 @@ import time
 from pathlib import Path
 
 import jax
+from common import call_times
 
 from sbnc.backends import BACKEND_NAMES, get_backend
 from sbnc.planners import make_planner
@@ -47,11 +48,9 @@ def bench(task_name: str, batch: int, iterations: int, samples: int | None, repe
         start = time.perf_counter()
         compiled = jax.jit(run).lower(s0, keys).compile()
         compile_s = time.perf_counter() - start
-        times = []
-        for _ in range(repeats):
-            start = time.perf_counter()
-            best, _ = jax.block_until_ready(compiled(s0, keys))
-            times.append(time.perf_counter() - start)
+        # One untimed warm-up call, which also gives the plan's costs.
+        best = jax.block_until_ready(compiled(s0, keys))[0]
+        times = call_times(lambda compiled=compiled: compiled(s0, keys), repeats)
         run_s = statistics.median(times)
         rows.append(dict(task=task_name, backend=backend.name, batch=batch, planner=name,
                          samples=planner.num_samples, horizon_steps=task.horizon_steps,

@@ -24,11 +24,11 @@ import json
 import os
 import platform
 import statistics
-import time
 from pathlib import Path
 
 import jax
 import numpy as np
+from common import first_call_then_repeats
 
 from sbnc.backends import BACKEND_NAMES, default_backend, get_backend
 from sbnc.cli import positive_int
@@ -88,14 +88,7 @@ def main() -> None:
                                   backend=backend, devices=devices[:count])
             return jax.block_until_ready(result)
 
-        start = time.perf_counter()
-        result = plan()
-        first_s = time.perf_counter() - start
-        runs = []
-        for _ in range(args.repeats):
-            start = time.perf_counter()
-            plan()
-            runs.append(time.perf_counter() - start)
+        first_s, result, runs = first_call_then_repeats(plan, args.repeats)
         seconds = statistics.median(runs)
         costs = np.asarray(result.best_cost)[: args.states]
         if reference is None:

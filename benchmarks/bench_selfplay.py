@@ -26,6 +26,7 @@ from pathlib import Path
 import jax
 import numpy as np
 import torch
+from common import call_times
 
 from learning.dataset import plan_states
 from learning.prior import Prior
@@ -39,12 +40,7 @@ from sbnc.tasks import TASK_NAMES, get_task
 
 def median_seconds(fn, repeats: int) -> float:
     """Median wall time of ``repeats`` calls of ``fn()`` (the caller warms it up first)."""
-    runs = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        runs.append(time.perf_counter() - start)
-    return statistics.median(runs)
+    return statistics.median(call_times(fn, repeats))
 
 
 def main() -> None:
