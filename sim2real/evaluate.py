@@ -20,6 +20,7 @@ import argparse
 import csv
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, replace
 from functools import partial
 from pathlib import Path
@@ -80,8 +81,17 @@ def draw_f_real(task, key, models: int, randomize: bool):
     return jax.vmap(task.randomize_params)(jax.random.split(key, models))
 
 
-def evaluate(config: Sim2RealConfig, progress: bool = True) -> dict[str, Any]:
-    """Run the open-loop and closed-loop evaluations; returns every raw number."""
+def evaluate(config: Sim2RealConfig, progress: bool = True,
+             on_open_loop: Callable[[dict[str, Any]], None] | None = None) -> dict[str, Any]:
+    """Run the open-loop and closed-loop evaluations; returns every raw number.
+
+    Args:
+        config: the evaluation.
+        progress: show a progress bar.
+        on_open_loop: called with the raw numbers (``closed_loop`` still empty) once the
+            open-loop stage is done, so a caller can write them before the longer
+            closed-loop stage starts.
+    """
     import jax
     import jax.numpy as jnp
     import numpy as np
@@ -126,13 +136,27 @@ def evaluate(config: Sim2RealConfig, progress: bool = True) -> dict[str, Any]:
         curves[name] = np.asarray(result.cost_history)
         finals[name] = np.asarray(open_loop_cost(task, s0, result.best_x, backend, params))
         bar.update()
-
     closed: dict[str, dict[str, np.ndarray]] = {}
+    raw = {
+        "task": task_name,
+        "config": asdict(config),
+        "planner": planner.with_budget(config.iterations).config_dict(),
+        "curves_all": {k: v.tolist() for k, v in curves.items()},
+        "final_all": {k: v.tolist() for k, v in finals.items()},
+        "closed_loop": closed,
+    }
+    if on_open_loop is not None and config.mpc_steps:
+        on_open_loop(raw)
+
     if config.mpc_steps:
         budgets = {"pi_LM": 0, "pi_SBPC": config.mpc_iterations,
                    "pi_SBPC+LM": config.mpc_iterations}
+        # One compiled control step per budget: pi_SBPC and pi_SBPC+LM share theirs.
+        steps = {
+            iters: jax.jit(jax.vmap(partial(mpc_control_step, planner, task, backend, iters)))
+            for iters in set(budgets.values())
+        }
         for name, iters in budgets.items():
-            step = jax.jit(jax.vmap(partial(mpc_control_step, planner, task, backend, iters)))
             carry = (s0, warm_start(None, task, s0), jnp.zeros(m * s, jnp.int32))
             stage_costs = []
             for t, key in enumerate(jax.random.split(k_mpc, config.mpc_steps)):
@@ -143,25 +167,18 @@ def evaluate(config: Sim2RealConfig, progress: bool = True) -> dict[str, Any]:
                     seen = jax.vmap(task.state_noise)(noise_keys, state)
                 if name != "pi_SBPC":
                     plan = warm_start(prior, task, seen)
-                carry, out = step(params, params, (state, plan, spent),
-                                  jax.random.split(key, m * s), seen)
+                carry, out = steps[iters](params, params, (state, plan, spent),
+                                          jax.random.split(key, m * s), seen)
                 stage_costs.append(np.asarray(out[2]))
             err, term = _final_error(task, backend, params, carry[0])
             closed[name] = {
-                "final_error": np.asarray(err),
-                "episode_cost": np.sum(stage_costs, axis=0) + np.asarray(term),
-                "evaluations": np.asarray(carry[2]),
+                "final_error": np.asarray(err).tolist(),
+                "episode_cost": (np.sum(stage_costs, axis=0) + np.asarray(term)).tolist(),
+                "evaluations": np.asarray(carry[2]).tolist(),
             }
             bar.update()
     bar.close()
-    return {
-        "task": task_name,
-        "config": asdict(config),
-        "planner": planner.with_budget(config.iterations).config_dict(),
-        "curves_all": {k: v.tolist() for k, v in curves.items()},
-        "final_all": {k: v.tolist() for k, v in finals.items()},
-        "closed_loop": {k: {kk: vv.tolist() for kk, vv in v.items()} for k, v in closed.items()},
-    }
+    return raw
 
 
 def _final_error(task, backend, params, state):
@@ -243,12 +260,14 @@ def write_outputs(out_dir: Path, raw: dict[str, Any], rows: list[dict[str, Any]]
           "closed-loop final error | closed-loop episode cost |", "|---|---|---|---|---|"]
     for r in rows:
         its = r["iterations_to_pi_SBPC_final"]
+        loop = [f"{r[k]:.4g}" if k in r else "—"
+                for k in ("closed_loop_final_error", "closed_loop_episode_cost")]
         md.append(
             f"| {r['policy']} | {r['final_cost']:.4g} ± {r['final_cost_ci95']:.2g} | "
-            f"{'never' if its is None else its} | "
-            f"{r.get('closed_loop_final_error', float('nan')):.4g} | "
-            f"{r.get('closed_loop_episode_cost', float('nan')):.4g} |"
+            f"{'never' if its is None else its} | {loop[0]} | {loop[1]} |"
         )
+    if cfg["mpc_steps"] and not raw["closed_loop"]:
+        md += ["", "The closed-loop stage has not finished (open-loop results only)."]
     md_path = out_dir / "sim2real.md"
     md_path.write_text("\n".join(md) + "\n")
     json_path = out_dir / "sim2real.json"
@@ -310,16 +329,24 @@ def run_sim2real_command(args: argparse.Namespace) -> int:
     # The commit is read before the run, so it names the code that ran.
     commit = git_commit()
     start = time.perf_counter()
-    raw = evaluate(config)
-    meta = {
-        "command": " ".join(["sbnc", *sys.argv[1:]]),
-        "commit": commit,
-        "device": device_description(),
-        "wall_s": time.perf_counter() - start,
-    }
-    rows = summarise(raw)
     out_dir = Path(args.out)
-    written = write_outputs(out_dir, raw, rows, meta)
+
+    def write(raw: dict[str, Any]) -> list[Path]:
+        meta = {
+            "command": " ".join(["sbnc", *sys.argv[1:]]),
+            "commit": commit,
+            "device": device_description(),
+            "wall_s": time.perf_counter() - start,
+            "complete": bool(raw["closed_loop"]) or not config.mpc_steps,
+        }
+        return write_outputs(out_dir, raw, summarise(raw), meta)
+
+    def write_open_loop(raw: dict[str, Any]) -> None:
+        # An interrupted closed-loop stage still leaves the open-loop figure and table.
+        written = write(raw)
+        print("open loop done; wrote " + ", ".join(str(p) for p in written), flush=True)
+
+    written = write(evaluate(config, on_open_loop=write_open_loop))
     print((out_dir / "sim2real.md").read_text())
     print("wrote " + ", ".join(str(p) for p in written))
     return 0

@@ -14,7 +14,7 @@ from learning import Prior, open_loop_cost
 from learning.checkpoint import make_checkpoint, save_checkpoint
 from sbnc.cli import main
 from sbnc.tasks import get_task
-from sim2real.evaluate import POLICIES, draw_f_real
+from sim2real.evaluate import POLICIES, Sim2RealConfig, draw_f_real, evaluate
 
 
 @pytest.fixture(scope="module")
@@ -50,6 +50,7 @@ def test_sim2real_quick_path_writes_every_file(checkpoint, tmp_path):
     assert set(data["curves"]) == set(POLICIES)
     for key in ("command", "commit", "device"):
         assert key in data
+    assert data["complete"] is True
     lm = np.asarray(data["curves_all"]["pi_LM"])
     assert lm.shape == (4, 5)
     # pi_LM does not iterate: each run's curve is one constant, its open-loop cost.
@@ -76,3 +77,21 @@ def test_one_model_without_randomisation_is_f_sim_exactly():
                                   open_loop_cost(task, s0, x))
     randomised = draw_f_real(task, jax.random.PRNGKey(0), 3, randomize=True)
     assert not np.allclose(randomised["dof_damping"][0], nominal["dof_damping"])
+
+
+def test_open_loop_results_are_handed_over_before_the_closed_loop(checkpoint):
+    seen = []
+
+    def on_open_loop(raw):
+        # A snapshot: what a caller would write if the closed loop never finished.
+        seen.append(json.loads(json.dumps(raw)))
+
+    config = Sim2RealConfig(checkpoint=str(checkpoint), models=1, states=2, iterations=3,
+                            samples=4, mpc_steps=2, mpc_iterations=1, backend="c")
+    raw = evaluate(config, progress=False, on_open_loop=on_open_loop)
+    assert len(seen) == 1
+    partial = seen[0]
+    assert partial["closed_loop"] == {}
+    assert set(partial["curves_all"]) == set(POLICIES)
+    assert partial["curves_all"] == raw["curves_all"]
+    assert set(raw["closed_loop"]) == set(POLICIES)
