@@ -119,13 +119,22 @@ def fit(
     """
     if not (isinstance(world_size, int) and world_size >= 1):
         raise ValueError(f"world_size must be an integer >= 1, got {world_size!r}")
+    options = _Options(max_epochs, batch_size, patience, desc)
     if world_size > 1:
-        return _fit_spawned(net, optimizer, train, val, generator, max_epochs, batch_size,
-                            patience, on_epoch, desc, world_size, backend)
+        return _fit_spawned(net, optimizer, train, val, generator, options, on_epoch,
+                            world_size, backend)
     device = next(net.parameters()).device
     with single_cpu_thread(device):
-        return _train(net, optimizer, train, val, generator, max_epochs, batch_size, patience,
-                      on_epoch, desc, None)
+        return _train(net, optimizer, train, val, generator, options, on_epoch, None)
+
+
+class _Options(NamedTuple):
+    """The loop settings of :func:`fit`, handed as one value to every rank."""
+
+    max_epochs: int
+    batch_size: int
+    patience: int
+    desc: str | None
 
 
 class _Replica(NamedTuple):
@@ -157,11 +166,8 @@ def _train(
     train: tuple[np.ndarray, np.ndarray],
     val: tuple[np.ndarray, np.ndarray],
     generator: torch.Generator,
-    max_epochs: int,
-    batch_size: int,
-    patience: int,
+    options: _Options,
     on_epoch: Callable[[int, float, float], None] | None,
-    desc: str | None,
     replica: _Replica | None,
 ) -> FitResult:
     """The epochs of :func:`fit`, in-process (``replica`` None) or as one DDP rank."""
@@ -194,12 +200,13 @@ def _train(
     best_train = from_rank0(full_loss(x_train, y_train))
     best_state = copy.deepcopy(net.state_dict())
     best_epoch, stale, epoch = 0, 0, 0
-    bar = tqdm(range(1, max_epochs + 1), desc=desc, disable=desc is None, leave=False)
+    bar = tqdm(range(1, options.max_epochs + 1), desc=options.desc,
+               disable=options.desc is None, leave=False)
     for epoch in bar:
         net.train()
         order = torch.randperm(x_train.shape[0], generator=generator).to(device)
         total, count = 0.0, 0
-        for batch in order.split(batch_size):
+        for batch in order.split(options.batch_size):
             optimizer.zero_grad(set_to_none=True)
             if replica is None:
                 loss = regression_loss(net, x_train[batch], y_train[batch])
@@ -225,7 +232,7 @@ def _train(
             best_state = copy.deepcopy(net.state_dict())
         else:
             stale += 1
-            if stale >= patience:
+            if stale >= options.patience:
                 break
     net.load_state_dict(best_state)
     return FitResult(initial_val, best_val, best_train, best_epoch, epoch)
@@ -237,11 +244,8 @@ def _fit_spawned(
     train: tuple[np.ndarray, np.ndarray],
     val: tuple[np.ndarray, np.ndarray],
     generator: torch.Generator,
-    max_epochs: int,
-    batch_size: int,
-    patience: int,
+    options: _Options,
     on_epoch: Callable[[int, float, float], None] | None,
-    desc: str | None,
     world_size: int,
     backend: str | None,
 ) -> FitResult:
@@ -260,8 +264,7 @@ def _fit_spawned(
         "generator_state": generator.get_state(),
         "train": tuple(np.asarray(a) for a in train),
         "val": tuple(np.asarray(a) for a in val),
-        "options": (max_epochs, batch_size, patience),
-        "desc": desc,
+        "options": tuple(options),
     }
     with tempfile.TemporaryDirectory(prefix="sbnc-ddp-") as folder:
         # Through a file rather than spawn's arguments: those would share the tensors'
@@ -301,9 +304,11 @@ def _worker(rank: int, world_size: int, backend: str, folder: str) -> None:
                                        device_ids=[rank] if device.type == "cuda" else None)
         epochs: list[tuple[int, float, float]] = []
         with single_cpu_thread(device):
-            result = _train(net, optimizer, job["train"], job["val"], generator,
-                            *job["options"], lambda *losses: epochs.append(losses),
-                            job["desc"] if rank == 0 else None,
+            options = _Options(*job["options"])
+            if rank != 0:
+                options = options._replace(desc=None)
+            result = _train(net, optimizer, job["train"], job["val"], generator, options,
+                            lambda *losses: epochs.append(losses),
                             _Replica(rank, world_size, loss))
         if rank == 0:
             torch.save({"net": _to_cpu(net.state_dict()),
