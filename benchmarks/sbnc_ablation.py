@@ -1,11 +1,11 @@
-"""SBNC ablation: final cost-to-go vs the UCB constant and the rollout depth.
+"""SBNC ablation: final cost-to-go vs the UCB constant, first-play urgency and rollouts.
 
 Runs the Table I sweep for SBNC alone with each variant and prints mean final cost per
 theta0, the average and its spread across theta0 (as in Table I).
 
 Example:
     python benchmarks/sbnc_ablation.py --task crane --thetas 0.075 0.3 1.2 --seeds 3 \\
-        --ucb-c 1 0.01 0 --rollout-depth 0 4 --json ablation.json
+        --ucb-c 1 0.01 0 --rollout-depth 0 4 --first-play none 0.05 --json ablation.json
 """
 
 from __future__ import annotations
@@ -18,6 +18,12 @@ from pathlib import Path
 import numpy as np
 
 from sbnc.experiments.table1 import Table1Config, run_sweep
+from sbnc.planners.sbnc import DEFAULT_ACTIONS
+
+
+def first_play_value(text: str) -> float | None:
+    """``none`` (Alg. 1's rule) or a first-play reduction r >= 0."""
+    return None if text.lower() == "none" else float(text)
 
 
 def main() -> None:
@@ -29,6 +35,11 @@ def main() -> None:
     parser.add_argument("--samples", type=int, default=None)
     parser.add_argument("--ucb-c", nargs="+", type=float, default=[1.0, 0.01, 0.0])
     parser.add_argument("--rollout-depth", nargs="+", type=int, default=[0])
+    parser.add_argument("--first-play", nargs="+", type=first_play_value, default=[None],
+                        help="first-play reductions r, or 'none' for Alg. 1's rule")
+    parser.add_argument("--actions-first", nargs=2, type=float, default=None,
+                        metavar=("A1", "A2"),
+                        help="move this action to the front of A (tried first)")
     parser.add_argument("--backend", default="auto")
     parser.add_argument("--json", default=None)
     args = parser.parse_args()
@@ -37,18 +48,26 @@ def main() -> None:
                           iterations=args.iterations, samples=args.samples,
                           planners=("sbnc",), backend=args.backend)
     rows = []
-    print(f"{'ucb_c':>6} {'depth':>5} " + " ".join(f"{t:>9g}" for t in args.thetas)
+    base = {}
+    if args.actions_first is not None:
+        first = tuple(args.actions_first)
+        if first not in DEFAULT_ACTIONS:
+            parser.error(f"--actions-first must be one of {DEFAULT_ACTIONS}")
+        base["actions"] = (first, *(a for a in DEFAULT_ACTIONS if a != first))
+    print(f"{'ucb_c':>6} {'depth':>5} {'fpu':>5} " + " ".join(f"{t:>9g}" for t in args.thetas)
           + f" {'average':>9} {'spread':>9} {'max depth':>9}")
-    for c, depth in itertools.product(args.ucb_c, args.rollout_depth):
-        raw = run_sweep(config, progress=False,
-                        overrides={"sbnc": {"ucb_c": c, "rollout_depth": depth}})
+    for c, depth, fpu in itertools.product(args.ucb_c, args.rollout_depth, args.first_play):
+        variant = {**base, "ucb_c": c, "rollout_depth": depth, "first_play": fpu}
+        raw = run_sweep(config, progress=False, overrides={"sbnc": variant})
         means = np.asarray(raw["final"]["sbnc"]).mean(axis=1)
         max_depth = max(node["depth"] for node in raw["trace"]["nodes"])
-        row = dict(ucb_c=c, rollout_depth=depth, thetas=args.thetas, means=means.tolist(),
-                   average=float(means.mean()), spread=float(means.std()),
-                   trace_max_depth=max_depth)
+        row = dict(ucb_c=c, rollout_depth=depth, first_play=fpu,
+                   actions=[list(a) for a in base.get("actions", DEFAULT_ACTIONS)],
+                   thetas=args.thetas, means=means.tolist(), average=float(means.mean()),
+                   spread=float(means.std()), trace_max_depth=max_depth)
         rows.append(row)
-        print(f"{c:>6g} {depth:>5d} " + " ".join(f"{m:>9.4g}" for m in means)
+        print(f"{c:>6g} {depth:>5d} {'-' if fpu is None else f'{fpu:g}':>5} "
+              + " ".join(f"{m:>9.4g}" for m in means)
               + f" {row['average']:>9.4g} {row['spread']:>9.3g} {max_depth:>9d}", flush=True)
     if args.json:
         Path(args.json).write_text(json.dumps(dict(config=config.__dict__, rows=rows), indent=2))

@@ -30,15 +30,26 @@ class OneLineErrorParser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
 
 
-def positive_float(text: str) -> float:
-    """argparse type: a finite float > 0 (rejects NaN and inf)."""
+def _finite_float(text: str, minimum: float, strict: bool) -> float:
+    """A finite float above ``minimum`` (or at it unless ``strict``); NaN and inf fail."""
     try:
         value = float(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not (math.isfinite(value) and value > 0):
-        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text}")
+    if not (math.isfinite(value) and (value > minimum or (not strict and value == minimum))):
+        bound = f"{'>' if strict else '>='} {minimum:g}"
+        raise argparse.ArgumentTypeError(f"must be a finite number {bound}, got {text}")
     return value
+
+
+def positive_float(text: str) -> float:
+    """argparse type: a finite float > 0 (rejects NaN and inf)."""
+    return _finite_float(text, 0.0, strict=True)
+
+
+def non_negative_float(text: str) -> float:
+    """argparse type: a finite float >= 0 (rejects NaN and inf)."""
+    return _finite_float(text, 0.0, strict=False)
 
 
 def positive_int(text: str) -> int:
@@ -109,6 +120,9 @@ def add_plan_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--plot", default=None, help="write a cost-vs-iteration PNG here")
     p.add_argument("--trace", default=None, help="(sbnc) write the search trace JSON here")
     p.add_argument("--plot-trace", default=None, help="(sbnc) write the Fig. 4 trace PNG here")
+    p.add_argument("--first-play", type=non_negative_float, default=None, metavar="R",
+                   help="(sbnc) first-play urgency R (0.2 measured best), untried actions "
+                   "keep-first: a deeper tree than Alg. 1's (docs/results.md)")
     p.set_defaults(func=run_plan)
 
 
@@ -121,8 +135,10 @@ def run_plan(args: argparse.Namespace) -> int:
     from sbnc.planners import make_planner
     from sbnc.tasks import get_task
 
-    if (args.trace or args.plot_trace) and args.planner != "sbnc":
-        print("sbnc plan: --trace/--plot-trace need --planner sbnc", file=sys.stderr)
+    if (args.trace or args.plot_trace or args.first_play is not None) and (
+            args.planner != "sbnc"):
+        print("sbnc plan: --trace/--plot-trace/--first-play need --planner sbnc",
+              file=sys.stderr)
         return 2
     task = get_task(args.task)
     backend = get_backend(args.backend) if args.backend else None
@@ -131,6 +147,10 @@ def run_plan(args: argparse.Namespace) -> int:
         overrides["noise_level"] = args.theta0
     if args.samples is not None:
         overrides["num_samples"] = args.samples
+    if args.first_play is not None:
+        from sbnc.planners.sbnc import KEEP_FIRST_ACTIONS
+
+        overrides.update(first_play=args.first_play, actions=KEEP_FIRST_ACTIONS)
     planner = make_planner(args.planner, args.task, **overrides).with_budget(args.iterations)
     key = jax.random.PRNGKey(args.seed)
     x0 = None

@@ -115,8 +115,7 @@ def normalized_values(tree: Tree) -> Array:
     value is the mean q over its backups, ``visits`` of them. Because q is affine in J
     this is computed from the raw sums, so the statistics stay exact as the range grows.
     While every finite cost is equal (zero range) all values are 0. Nodes without
-    backups get 0; the root's value (never used by selection) is off by its creation
-    visit.
+    backups get 0; the root's creation visit is no backup and is left out of its mean.
 
     Returns:
         (C,) values in [0, 1].
@@ -127,15 +126,19 @@ def normalized_values(tree: Tree) -> Array:
     gap = jnp.where(
         tree.value_count > 0, tree.value_count * tree.value_max - tree.value_sum, 0.0
     )
-    q = gap / (scale * jnp.maximum(tree.visits, 1))
+    backups = tree.visits - (jnp.arange(tree.capacity) == ROOT)
+    q = gap / (scale * jnp.maximum(backups, 1))
     return jnp.clip(q, 0.0, 1.0)
 
 
-def ucb_scores(tree: Tree, node: Array, c: float) -> Array:
+def ucb_scores(tree: Tree, node: Array, c: float, first_play: float | None = None) -> Array:
     """Alg. 1's selection score of each action at ``node``.
 
     ``value(z') + c * sqrt(visits(z)) / visits(z')`` with value(z') from
-    :func:`normalized_values`; an unexpanded action scores +inf.
+    :func:`normalized_values`. An unexpanded action scores +inf (Alg. 1: every action
+    of a node is tried before any is revisited), or, with ``first_play`` = r, what a
+    once-visited child valued at ``value(z) - r`` would score ("first-play urgency"),
+    so the search can follow a good child deeper before trying all of its siblings.
 
     Returns:
         (A,) scores.
@@ -143,17 +146,23 @@ def ucb_scores(tree: Tree, node: Array, c: float) -> Array:
     child = tree.children[node]
     expanded = child != UNSET
     safe = jnp.where(expanded, child, ROOT)
-    values = normalized_values(tree)[safe]
+    all_values = normalized_values(tree)
+    values = all_values[safe]
     child_visits = jnp.maximum(tree.visits[safe], 1).astype(jnp.float32)
     bonus = c * jnp.sqrt(tree.visits[node].astype(jnp.float32)) / child_visits
-    return jnp.where(expanded, values + bonus, jnp.inf)
+    if first_play is None:
+        untried = jnp.inf
+    else:
+        untried = all_values[node] - first_play + c * jnp.sqrt(
+            tree.visits[node].astype(jnp.float32))
+    return jnp.where(expanded, values + bonus, untried)
 
 
-def select(tree: Tree, c: float) -> tuple[Array, Array]:
+def select(tree: Tree, c: float, first_play: float | None = None) -> tuple[Array, Array]:
     """Descend from the root by :func:`ucb_scores` until an action is unexpanded.
 
     Ties go to the lowest action index, so a node's unexpanded actions are tried in
-    index order before any of them is revisited.
+    index order (before any of them is revisited, unless ``first_play`` is set).
 
     Returns:
         ``(node, action)``: the node to expand and the action to expand it with.
@@ -161,7 +170,7 @@ def select(tree: Tree, c: float) -> tuple[Array, Array]:
 
     def body(carry):
         node, _, _ = carry
-        action = jnp.argmax(ucb_scores(tree, node, c)).astype(jnp.int32)
+        action = jnp.argmax(ucb_scores(tree, node, c, first_play)).astype(jnp.int32)
         child = tree.children[node, action]
         at_leaf = child == UNSET
         return jnp.where(at_leaf, node, child), action, at_leaf

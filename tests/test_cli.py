@@ -19,6 +19,9 @@ from sbnc.cli import main
         (["plan", "--theta0", "nan"], "theta0"),
         (["plan", "--iterations", "0"], "iterations"),
         (["plan", "--planner", "mppi", "--trace", "t.json"], "sbnc"),
+        (["plan", "--planner", "mppi", "--first-play", "0.2"], "sbnc"),
+        (["plan", "--planner", "sbnc", "--first-play", "-0.1"], "first-play"),
+        (["plan", "--planner", "sbnc", "--first-play", "nan"], "first-play"),
     ],
 )
 def test_bad_input_exits_2_with_one_line(argv, needle, capsys):
@@ -45,3 +48,19 @@ def test_plan_writes_json_and_plot(tmp_path, capsys):
     assert data["final_cost"] == data["cost_history"][-1] == min(data["cost_history"])
     assert data["dynamics_evaluations"] == 5 * 9 * 50
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_plan_first_play_grows_a_deeper_tree(tmp_path):
+    depths = {}
+    for name, extra in (("alg1", []), ("first_play", ["--first-play", "0.2"])):
+        out, trace = tmp_path / f"{name}.json", tmp_path / f"{name}_trace.json"
+        code = main(["plan", "--task", "pendulum", "--planner", "sbnc", "--iterations", "30",
+                     "--samples", "8", "--backend", "c", "--json", str(out),
+                     "--trace", str(trace), *extra])
+        assert code == 0
+        config = json.loads(out.read_text())["config"]
+        depths[name] = max(n["depth"] for n in json.loads(trace.read_text())["nodes"])
+    assert config["first_play"] == 0.2 and config["actions"][0] == [1.0, 1.0]
+    # Alg. 1 fills a node's 9 actions before descending, so a node at depth d needs
+    # 9 (d - 1) + 1 expansions: 30 reach depth 4 at most.
+    assert depths["alg1"] <= 4 < depths["first_play"], depths

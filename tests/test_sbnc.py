@@ -115,6 +115,48 @@ def test_tree_expands_unvisited_actions_first_in_order():
     assert 1 <= int(node) <= 4 and int(action) == 0
 
 
+def test_first_play_scores_untried_actions_below_the_parent():
+    tree = tree_lib.init(6, 3, jnp.zeros(()))
+    for action, cost in enumerate((1.0, 3.0)):
+        tree, child = tree_lib.expand(tree, 0, action, 0.0, cost)
+        tree = tree_lib.backup(tree, child, jnp.asarray(cost))
+    q = np.asarray(tree_lib.normalized_values(tree))
+    # The root's mean leaves out its creation visit: the mean of q = 1 and q = 0.
+    np.testing.assert_allclose(q[:3], [0.5, 1.0, 0.0])
+    c, r = 0.1, 0.2
+    scores = np.asarray(tree_lib.ucb_scores(tree, 0, c, first_play=r))
+    bonus = c * np.sqrt(3.0)
+    np.testing.assert_allclose(scores, [1.0 + bonus, 0.0 + bonus, 0.5 - r + bonus], rtol=1e-6)
+    # The untried action beats the bad child but not the good one, so selection descends
+    # into node 1 (which has no children yet) instead of expanding the root's third action.
+    assert tuple(int(a) for a in tree_lib.select(tree, c, first_play=r)) == (1, 0)
+    assert tuple(int(a) for a in tree_lib.select(tree, c)) == (0, 2)
+
+
+def test_first_play_grows_deeper_trees_with_the_same_invariants():
+    keys = jax.random.split(jax.random.PRNGKey(4), 4)
+
+    def search(key, first_play):
+        tree = tree_lib.init(61, 9, jnp.zeros(()))
+
+        def body(i, tree):
+            node, action = tree_lib.select(tree, 0.01, first_play)
+            # Deeper is better, as when every SBPC step improves the plan.
+            depth = tree.depth[node] + 1
+            cost = 10.0 / depth + jax.random.uniform(jax.random.fold_in(key, i))
+            tree, child = tree_lib.expand(tree, node, action, cost, cost)
+            return tree_lib.backup(tree, child, cost)
+
+        return jax.lax.fori_loop(0, 60, body, tree)
+
+    for key in keys:
+        plain, urgent = search(key, None), search(key, 0.1)
+        check_tree(plain)
+        check_tree(urgent)
+        assert int(np.max(plain.depth)) <= 7
+        assert int(np.max(urgent.depth)) > int(np.max(plain.depth))
+
+
 def test_full_tree_is_left_unchanged():
     tree = random_search(jax.random.PRNGKey(1), 5, 3, 4)
     assert int(tree.num_nodes) == 5
@@ -352,6 +394,9 @@ def test_config_and_registry():
         dict(budget=0),
         dict(temperature=0.0),
         dict(action_ordering="later"),
+        dict(first_play=-0.1),
+        dict(first_play=float("nan")),
+        dict(first_play=float("inf")),
     ]
     for overrides in bad:
         with pytest.raises(ValueError):

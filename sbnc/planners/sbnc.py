@@ -29,6 +29,10 @@ ACTION_LEVELS = (0.2, 1.0, 5.0)
 """The paper's per-parameter scale factors; A is their Cartesian square."""
 DEFAULT_ACTIONS = tuple(itertools.product(ACTION_LEVELS, ACTION_LEVELS))
 """A = {0.2, 1, 5}^2 as (a1, a2) pairs, a1-major: (0.2, 0.2), (0.2, 1), ..., (5, 5)."""
+KEEP_FIRST_ACTIONS = ((1.0, 1.0), *(a for a in DEFAULT_ACTIONS if a != (1.0, 1.0)))
+"""A with the action that keeps (theta, psi) first: with ``first_play`` set, the first
+untried action of a node is then "keep the noise", so a deep path is an SBPC chain that
+branches where keeping stops paying (docs/results.md)."""
 ACTION_ORDERINGS = ("immediate", "literal")
 
 
@@ -100,7 +104,10 @@ class SBNC(Planner):
     backed-up cost J normalised to q = (J_max - J) / (J_max - J_min) in [0, 1] over the
     finite costs backed up so far, a non-finite cost counting as 0
     (:func:`sbnc.tree.normalized_values`). Untried actions come first, in the order of
-    ``actions``, and the first untried one is expanded. By default a new node's
+    ``actions``, and the first untried one is expanded; with ``first_play`` set, an
+    untried action instead scores as a child valued ``first_play`` below its parent
+    (:func:`sbnc.tree.ucb_scores`), which lets the tree grow deeper than the paper's
+    rule, which tries all |A| actions of a node first. By default a new node's
     value is its own cost; with ``rollout_depth`` d > 0 the next d steps continue from
     it with ``rollout_action`` and its value is the lowest cost of the node and those
     steps. Expansions and rollout steps are both SBPC steps and both count against the
@@ -116,6 +123,9 @@ class SBNC(Planner):
             [0, 1] value range, however bad it is: with |A| = 9 and 100 steps, c = 1
             keeps the tree about three levels deep (three SBPC steps on any path), while
             c = 0.01 follows the best path 5-7 levels deep (tests/test_sbnc.py).
+        first_play: None for Alg. 1's rule (every action of a node before any revisit);
+            r >= 0 scores an untried action value(parent) - r plus the exploration bonus
+            of a once-visited child ("first-play urgency"; docs/results.md, Issue 5).
         rollout_depth: d, rollout steps after each expansion (0: none).
         rollout_action: the (a1, a2) every rollout step applies.
         theta_range: closed interval theta is clipped to (0 < low <= high < inf).
@@ -129,6 +139,7 @@ class SBNC(Planner):
     actions: tuple[tuple[float, float], ...] = DEFAULT_ACTIONS
     temperature: float = 0.1
     ucb_c: float = 1.0
+    first_play: float | None = None
     rollout_depth: int = 0
     rollout_action: tuple[float, float] = (1.0, 1.0)
     theta_range: tuple[float, float] = (1e-6, 1e3)
@@ -161,6 +172,9 @@ class SBNC(Planner):
             raise ValueError(f"temperature must be positive, got {self.temperature}")
         if not self.ucb_c >= 0:
             raise ValueError(f"ucb_c must be >= 0, got {self.ucb_c}")
+        if self.first_play is not None and not 0 <= self.first_play < math.inf:
+            raise ValueError(f"first_play must be None or a finite number >= 0, got "
+                             f"{self.first_play}")
         if not (isinstance(self.rollout_depth, int) and self.rollout_depth >= 0):
             raise ValueError(f"rollout_depth must be an integer >= 0, got {self.rollout_depth}")
         if not (isinstance(self.budget, int) and self.budget >= 1):
@@ -225,7 +239,7 @@ class SBNC(Planner):
         search = state.extra
         tree = search.tree
         num_actions = len(self.actions)
-        node, action = tree_lib.select(tree, self.ucb_c)
+        node, action = tree_lib.select(tree, self.ucb_c, self.first_play)
         z = jax.tree.map(lambda leaf: leaf[node], tree.data)
         key, noise_key = _child_keys(z.key, action, num_actions)
         scale = jnp.asarray(self.actions, jnp.float32)[action]
