@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import io
 import json
 import math
@@ -61,6 +62,15 @@ def positive_int(text: str) -> int:
     if value < 1:
         raise argparse.ArgumentTypeError(f"must be an integer >= 1, got {text}")
     return value
+
+
+def with_flags(config: Any, args: argparse.Namespace, fields: tuple[str, ...]) -> Any:
+    """A frozen dataclass ``config`` with each of ``fields`` set from ``args`` where given.
+
+    A flag left at None keeps the preset's (or the class default's) value.
+    """
+    changes = {f: getattr(args, f) for f in fields if getattr(args, f) is not None}
+    return dataclasses.replace(config, **changes)
 
 
 def configure_jax() -> None:

@@ -312,14 +312,13 @@ def add_sim2real_parser(sub: argparse._SubParsersAction) -> None:
 
 def run_sim2real_command(args: argparse.Namespace) -> int:
     """Run ``sbnc sim2real`` from parsed arguments."""
+    from sbnc.cli import with_flags
     from sbnc.provenance import device_description, git_commit
 
     config = PRESETS[args.preset] if args.preset else Sim2RealConfig()
-    for field in ("checkpoint", "models", "states", "iterations", "samples", "mpc_steps",
-                  "mpc_iterations", "seed", "backend"):
-        value = getattr(args, field)
-        if value is not None:
-            config = replace(config, **{field: value})
+    config = with_flags(config, args, ("checkpoint", "models", "states", "iterations",
+                                       "samples", "mpc_steps", "mpc_iterations", "seed",
+                                       "backend"))
     if args.mpc_steps is not None and args.mpc_steps < 0:
         raise ValueError(f"--mpc-steps must be >= 0, got {args.mpc_steps}")
     config = replace(config, randomize=not args.no_randomize,

@@ -228,13 +228,11 @@ def add_table1_parser(sub: argparse._SubParsersAction) -> None:
 
 def run_table1_command(args: argparse.Namespace) -> int:
     """Run ``sbnc table1`` from parsed arguments."""
+    from sbnc.cli import with_flags
     from sbnc.provenance import device_description, git_commit
 
     config = PRESETS[args.preset] if args.preset else Table1Config()
-    for field in ("task", "seeds", "iterations", "samples", "backend"):
-        value = getattr(args, field)
-        if value is not None:
-            config = replace(config, **{field: value})
+    config = with_flags(config, args, ("task", "seeds", "iterations", "samples", "backend"))
     if args.thetas is not None:
         config = replace(config, thetas=tuple(args.thetas))
     if args.planners is not None:
