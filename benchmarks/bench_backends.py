@@ -21,14 +21,14 @@ import argparse
 import importlib
 import json
 import os
-import platform
 import statistics
 import time
-from pathlib import Path
 
 import jax
+from common import host_metadata
 
 from sbnc.backends import CBackend, MJXBackend
+from sbnc.cli import write_json
 from sbnc.planners import make_planner
 from sbnc.tasks import get_task
 
@@ -122,11 +122,9 @@ def main() -> None:
     parser.add_argument("--json", default=None, help="write the rows and metadata here")
     args = parser.parse_args()
 
-    device = jax.devices()[0]
-    meta = dict(device=getattr(device, "device_kind", device.platform),
-                platform=device.platform, cpu_count=os.cpu_count(), threads=args.threads,
-                machine=platform.machine(), jax=jax.__version__, iterations=args.iterations,
-                repeats=args.repeats, states=args.states, load_average_start=os.getloadavg())
+    meta = host_metadata(threads=args.threads, iterations=args.iterations,
+                         repeats=args.repeats, states=args.states,
+                         load_average_start=os.getloadavg())
     print(json.dumps(meta))
     print(f"{'task':<6} {'backend':<7} {'planner':<7} {'N':>5} {'first plan s':>12} "
           f"{'ms/iter':>9} {'cpu ms/iter':>11} {'steps/s':>9}")
@@ -151,9 +149,7 @@ def main() -> None:
     print(f"load average (1, 5, 15 min): start {meta['load_average_start']}, "
           f"end {meta['load_average_end']}")
     if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps(dict(meta=meta, rows=rows, checks=checks),
-                                              indent=2))
+        write_json(args.json, dict(meta=meta, rows=rows, checks=checks))
 
 
 if __name__ == "__main__":

@@ -13,18 +13,15 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
 import statistics
-from pathlib import Path
 
 import jax
 import jax.numpy as jnp
-from common import first_call_then_repeats
+from common import first_call_then_repeats, host_metadata
 
 from sbnc.backends import BACKEND_NAMES, get_backend
+from sbnc.cli import write_json
 from sbnc.planners import PLANNER_NAMES, make_planner
-from sbnc.provenance import git_commit
 from sbnc.tasks import get_task
 
 
@@ -75,12 +72,7 @@ def main() -> None:
     parser.add_argument("--json", default=None, help="write the rows and metadata here")
     args = parser.parse_args()
 
-    device = jax.devices()[0]
-    meta = dict(
-        device=getattr(device, "device_kind", device.platform), platform=device.platform,
-        cpu_count=os.cpu_count(), machine=platform.machine(), jax=jax.__version__,
-        commit=git_commit(), iterations=args.iterations, repeats=args.repeats,
-    )
+    meta = host_metadata(iterations=args.iterations, repeats=args.repeats)
     print(json.dumps(meta))
     print(f"{'task':<8} {'N':>5} {'planner':<8} {'compile s':>9} {'ms/iter':>9} "
           f"{'steps/s':>10} {'x rollout':>9}")
@@ -94,8 +86,7 @@ def main() -> None:
                       f"{row['compile_s']:>9.1f} {1e3 * row['iteration_s']:>9.2f} "
                       f"{row['steps_per_s']:>10.3g} {row['ratio']:>9.2f}", flush=True)
     if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps(dict(meta=meta, rows=rows), indent=2))
+        write_json(args.json, dict(meta=meta, rows=rows))
 
 
 if __name__ == "__main__":

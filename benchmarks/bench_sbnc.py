@@ -13,16 +13,14 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
 import statistics
 import time
-from pathlib import Path
 
 import jax
-from common import call_times
+from common import call_times, host_metadata
 
 from sbnc.backends import BACKEND_NAMES, get_backend
+from sbnc.cli import write_json
 from sbnc.planners import make_planner
 from sbnc.tasks import TASK_NAMES, get_task
 
@@ -76,10 +74,7 @@ def main() -> None:
     parser.add_argument("--json", default=None, help="write the rows and metadata here")
     args = parser.parse_args()
 
-    device = jax.devices()[0]
-    meta = dict(device=getattr(device, "device_kind", device.platform),
-                platform=device.platform, cpu_count=os.cpu_count(),
-                machine=platform.machine(), jax=jax.__version__, repeats=args.repeats)
+    meta = host_metadata(repeats=args.repeats)
     print(json.dumps(meta))
     print(f"{'task':<7} {'backend':<7} {'batch':>5} {'planner':<7} {'N':>4} {'T':>4} "
           f"{'compile s':>9} {'run s':>8} {'ms/iter':>8} {'x mppi':>6}")
@@ -94,8 +89,7 @@ def main() -> None:
                       f"{row['compile_s']:>9.2f} {row['run_s']:>8.3f} "
                       f"{row['ms_per_iteration']:>8.2f} {row['vs_mppi']:>6.2f}", flush=True)
     if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps(dict(meta=meta, rows=rows), indent=2) + "\n")
+        write_json(args.json, dict(meta=meta, rows=rows))
 
 
 if __name__ == "__main__":

@@ -20,20 +20,16 @@ Examples:
 from __future__ import annotations
 
 import argparse
-import json
 import os
-import platform
 import statistics
-from pathlib import Path
 
 import jax
 import numpy as np
-from common import first_call_then_repeats
+from common import first_call_then_repeats, host_metadata
 
 from sbnc.backends import BACKEND_NAMES, default_backend, get_backend
-from sbnc.cli import positive_int
+from sbnc.cli import positive_int, write_json
 from sbnc.planners import PLANNER_NAMES, make_planner
-from sbnc.provenance import device_description, git_commit
 from sbnc.tasks import TASK_NAMES, get_task
 
 
@@ -110,11 +106,10 @@ def main() -> None:
     result = dict(
         task=args.task, planner=args.planner, backend=backend.name, scaling=args.scaling,
         iterations=args.iterations, samples=planner.num_samples, repeats=args.repeats,
-        rows=rows, local_devices=len(devices), jax_device=device_description(),
-        xla_flags=os.environ.get("XLA_FLAGS"), cpu_count=os.cpu_count(),
-        machine=platform.machine(), jax=jax.__version__, commit=git_commit(),
+        rows=rows, local_devices=len(devices), xla_flags=os.environ.get("XLA_FLAGS"),
+        **host_metadata(),
     )
-    print(f"{args.planner} on {args.task} ({backend.name}, {result['jax_device']}, "
+    print(f"{args.planner} on {args.task} ({backend.name}, {result['device']}, "
           f"{len(devices)} local devices): {args.scaling} scaling, T={args.iterations}, "
           f"N={planner.num_samples}")
     print(f"{'devices':>7} {'states':>7} {'seconds':>9} {'states/s':>10} {'speedup':>8} "
@@ -125,8 +120,7 @@ def main() -> None:
               f"{row['efficiency']:>7.2f} {row['first_call_s']:>8.1f} "
               f"{row['max_abs_cost_diff_vs_first']:>9.2g}  {row['sharding']}")
     if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps(result, indent=2) + "\n")
+        write_json(args.json, result)
 
 
 if __name__ == "__main__":

@@ -16,25 +16,20 @@ Example:
 from __future__ import annotations
 
 import argparse
-import json
-import os
-import platform
 import statistics
 import time
-from pathlib import Path
 
 import jax
 import numpy as np
 import torch
-from common import call_times
+from common import call_times, host_metadata
 
 from learning.dataset import plan_states
 from learning.prior import Prior
 from learning.train import fit, make_optimizer
 from sbnc.backends import BACKEND_NAMES, default_backend, get_backend
-from sbnc.cli import positive_int
+from sbnc.cli import positive_int, write_json
 from sbnc.planners import PLANNER_NAMES, make_planner
-from sbnc.provenance import device_description, git_commit
 from sbnc.tasks import TASK_NAMES, get_task
 
 
@@ -109,19 +104,17 @@ def main() -> None:
         first_call_s=first_s, generate_s=plan_s, planned_states_per_s=args.states / plan_s,
         sim_steps_per_s=steps / plan_s, train_samples=args.train_samples, epochs=args.epochs,
         train_s=train_s, train_samples_per_s=args.train_samples * args.epochs / train_s,
-        jax_device=device_description(), torch_device=str(device), cpu_count=os.cpu_count(),
-        machine=platform.machine(), jax=jax.__version__, torch=torch.__version__,
-        commit=git_commit(), repeats=args.repeats,
+        torch_device=str(device), torch=torch.__version__, repeats=args.repeats,
+        **host_metadata(),
     )
-    print(f"{args.planner} on {args.task} ({backend.name}, {result['jax_device']}): "
+    print(f"{args.planner} on {args.task} ({backend.name}, {result['device']}): "
           f"{args.states} states x {args.iterations} iterations x N={planner.num_samples} in "
           f"{plan_s:.2f} s = {result['planned_states_per_s']:.3g} planned states/s "
           f"({result['sim_steps_per_s']:.3g} sim steps/s; first call {first_s:.1f} s)")
     print(f"training ({device}): {args.train_samples} samples x {args.epochs} epochs in "
           f"{train_s:.2f} s = {result['train_samples_per_s']:.3g} samples/s")
     if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps(result, indent=2) + "\n")
+        write_json(args.json, result)
 
 
 if __name__ == "__main__":

@@ -1,12 +1,16 @@
-"""Timing shared by the benchmark scripts (run as ``python benchmarks/NAME.py``)."""
+"""Timing and metadata shared by the benchmark scripts (``python benchmarks/NAME.py``)."""
 
 from __future__ import annotations
 
+import os
+import platform
 import time
 from collections.abc import Callable
 from typing import Any
 
 import jax
+
+from sbnc.provenance import git_commit
 
 
 def call_times(fn: Callable[[], Any], repeats: int) -> list[float]:
@@ -27,3 +31,11 @@ def first_call_then_repeats(fn: Callable[[], Any], repeats: int) -> tuple[float,
     start = time.perf_counter()
     result = jax.block_until_ready(fn())
     return time.perf_counter() - start, result, call_times(fn, repeats)
+
+
+def host_metadata(**extra: Any) -> dict[str, Any]:
+    """Where a benchmark ran: JAX device and platform, cores, machine, JAX, commit; + ``extra``."""
+    device = jax.devices()[0]
+    return dict(device=getattr(device, "device_kind", device.platform), platform=device.platform,
+                cpu_count=os.cpu_count(), machine=platform.machine(), jax=jax.__version__,
+                commit=git_commit(), **extra)

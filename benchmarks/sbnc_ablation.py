@@ -12,11 +12,10 @@ from __future__ import annotations
 
 import argparse
 import itertools
-import json
-from pathlib import Path
 
 import numpy as np
 
+from sbnc.cli import write_json
 from sbnc.experiments.table1 import Table1Config, run_sweep
 from sbnc.planners.sbnc import DEFAULT_ACTIONS
 
@@ -70,7 +69,7 @@ def main() -> None:
               + " ".join(f"{m:>9.4g}" for m in means)
               + f" {row['average']:>9.4g} {row['spread']:>9.3g} {max_depth:>9d}", flush=True)
     if args.json:
-        Path(args.json).write_text(json.dumps(dict(config=config.__dict__, rows=rows), indent=2))
+        write_json(args.json, dict(config=config.__dict__, rows=rows))
 
 
 if __name__ == "__main__":
