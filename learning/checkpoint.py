@@ -32,6 +32,7 @@ import torch
 
 import sbnc
 from learning.prior import Prior, PriorNet
+from sbnc.io import write_atomic
 from sbnc.provenance import git_commit
 
 FORMAT = "sbnc-prior-checkpoint"
@@ -45,36 +46,6 @@ class CheckpointError(ValueError):
 
 class CheckpointMismatchError(CheckpointError):
     """A valid checkpoint that does not fit what it is loaded for (task, sizes, config)."""
-
-
-def write_atomic(path: str | Path, write: Callable[[IO[bytes]], None]) -> None:
-    """Write a file so that it is either absent/old or complete, never partial.
-
-    Args:
-        path: the target file; its folder is created if needed.
-        write: writes the content to the binary file object it is given.
-    """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    # A unique dot-name in the same folder (so the rename is atomic); opened with "x" so
-    # the file gets the usual umask permissions, unlike tempfile's private 0600 files.
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.{uuid.uuid4().hex}.tmp")
-    try:
-        with open(tmp, "xb") as f:
-            write(f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
-        raise
-    # The rename is durable only once the folder's entry is on disk too.
-    dir_fd = os.open(path.parent, os.O_RDONLY)
-    try:
-        os.fsync(dir_fd)
-    finally:
-        os.close(dir_fd)
 
 
 def make_checkpoint(

@@ -20,7 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 from tqdm.auto import tqdm
 
-from learning.checkpoint import write_atomic
+from sbnc.io import write_atomic
 from learning.prior import Prior, warm_start
 from sbnc.planners import Planner
 from sbnc.tasks import SimState, Task

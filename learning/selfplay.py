@@ -33,7 +33,6 @@ that is killed and resumed ends bit-for-bit where an uninterrupted run ends.
 
 from __future__ import annotations
 
-import json
 import time
 from functools import cached_property, partial
 from pathlib import Path
@@ -53,13 +52,13 @@ from learning.checkpoint import (
     prior_from_checkpoint,
     read_checkpoint,
     save_checkpoint,
-    write_atomic,
 )
 from learning.config import SelfPlayConfig
 from learning.dataset import Dataset, load_dataset, plan_states, save_dataset, validation_mask
 from learning.prior import Prior, state_statistics
 from learning.train import data_parallel_size, fit, make_optimizer
 from sbnc.backends import default_backend, get_backend
+from sbnc.io import write_json
 from sbnc.planners import make_planner
 from sbnc.tasks import ModelParams, SimState, Task, get_task
 
@@ -243,8 +242,7 @@ class SelfPlay:
         save_checkpoint(self.checkpoints / "latest.pt", checkpoint)
         summary = {"config": self.config.to_dict(), "best_iteration": run_state["best_iteration"],
                    "history": run_state["history"]}
-        write_atomic(self.out / "summary.json",
-                     lambda f: f.write((json.dumps(summary, indent=2) + "\n").encode()))
+        write_json(self.out / "summary.json", summary)
 
     def _training_set(self, iteration: int) -> Dataset:
         # Earlier datasets are read back from disk in every run, resumed or not, so the

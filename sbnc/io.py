@@ -1,0 +1,82 @@
+"""Result files: atomic writes and strict JSON, the one place every command writes through.
+
+A file written here is either absent (or its old version) or complete, never partial, and
+every JSON file passes a strict parser: non-finite numbers are written as ``null``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import os
+import uuid
+from collections.abc import Callable
+from pathlib import Path
+from typing import IO, Any
+
+
+def write_atomic(path: str | Path, write: Callable[[IO[bytes]], None]) -> None:
+    """Write a file so that it is either absent/old or complete, never partial.
+
+    Args:
+        path: the target file; its folder is created if needed.
+        write: writes the content to the binary file object it is given.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    # A unique dot-name in the same folder (so the rename is atomic); opened with "x" so
+    # the file gets the usual umask permissions, unlike tempfile's private 0600 files.
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.{uuid.uuid4().hex}.tmp")
+    try:
+        with open(tmp, "xb") as f:
+            write(f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+        raise
+    # The rename is durable only once the folder's entry is on disk too.
+    dir_fd = os.open(path.parent, os.O_RDONLY)
+    try:
+        os.fsync(dir_fd)
+    finally:
+        os.close(dir_fd)
+
+
+def write_text(path: str | Path, text: str) -> None:
+    """Write ``text`` (UTF-8) atomically, creating parent folders."""
+    data = text.encode()
+    write_atomic(path, lambda f: f.write(data))
+
+
+def finite_or_none(value: Any) -> Any:
+    """``value`` with every non-finite float (NaN, +-inf) replaced by None, recursively.
+
+    Tuples become lists and numpy scalars and arrays become Python values, so the result
+    is what :func:`json.dumps` writes with ``allow_nan=False``.
+    """
+    if isinstance(value, dict):
+        return {k: finite_or_none(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [finite_or_none(v) for v in value]
+    if hasattr(value, "tolist") and not isinstance(value, str):
+        return finite_or_none(value.tolist())
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
+def dumps_json(payload: Any) -> str:
+    """Strict JSON text of ``payload``: non-finite numbers become ``null``."""
+    return json.dumps(finite_or_none(payload), indent=2, allow_nan=False) + "\n"
+
+
+def write_json(path: str | Path, payload: Any) -> None:
+    """Write ``payload`` as indented, strict JSON, atomically, creating parent folders.
+
+    Non-finite numbers are written as ``null`` (bare ``NaN``/``Infinity`` are not JSON).
+    """
+    write_text(path, dumps_json(payload))
