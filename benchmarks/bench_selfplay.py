@@ -28,7 +28,8 @@ from learning.dataset import plan_states
 from learning.prior import Prior
 from learning.train import fit, make_optimizer
 from sbnc.backends import BACKEND_NAMES, default_backend, get_backend
-from sbnc.cli import positive_int, write_json
+from sbnc.argtypes import positive_int
+from sbnc.io import write_json
 from sbnc.planners import PLANNER_NAMES, make_planner
 from sbnc.tasks import TASK_NAMES, get_task
 

@@ -17,7 +17,7 @@ fi
 export PYTHONPATH=/tmp/site:$PWD
 # Bash's own clock: /usr/bin/time cannot run the shell function below.
 run() { echo "== $(date +%T) $*"; local t0=$SECONDS; "$@" 2>&1 | grep -v "it/s\]"; local rc=${PIPESTATUS[0]}; echo "   [$((SECONDS - t0)) s, exit $rc]"; return "$rc"; }
-sbnc() { python3 -m sbnc.cli "$@"; }
+sbnc() { python3 -m sbnc_cli "$@"; }
 # capped NAME CMD...: CMD (a program, not a shell function) under LIMIT_NAME seconds.
 capped() { local var="LIMIT_$1"; shift; timeout -k 10 "${!var:-100000}" "$@"; }
 for stage in "$@"; do
@@ -27,10 +27,10 @@ for stage in "$@"; do
           git log -1 --format=%H 2>/dev/null || true ;;
     table1-cube) run sbnc table1 --preset paper --task cube --out "$OUT/res/table1-cube" ;;
     table1-crane) run sbnc table1 --preset paper --task crane --out "$OUT/res/table1-crane" ;;
-    selfplay) run capped SELFPLAY python3 -m sbnc.cli selfplay --task crane --preset paper --out runs/paper --resume \
+    selfplay) run capped SELFPLAY python3 -m sbnc_cli selfplay --task crane --preset paper --out runs/paper --resume \
                 && cp runs/paper/checkpoints/best.pt "$OUT/res/crane_prior.pt"
               tar czf "$OUT/selfplay.tgz" -C runs paper ;;
-    sim2real) run capped SIM2REAL python3 -m sbnc.cli sim2real --preset paper \
+    sim2real) run capped SIM2REAL python3 -m sbnc_cli sim2real --preset paper \
                 --checkpoint runs/paper/checkpoints/best.pt --out "$OUT/res/sim2real" ;;
     bench-planners) run capped BENCH_PLANNERS python3 benchmarks/bench_planners.py --tasks crane cube --repeats 2 \
                       --samples 128 1024 --json "$OUT/res/bench_planners.json" ;;

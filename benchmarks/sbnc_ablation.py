@@ -15,7 +15,7 @@ import itertools
 
 import numpy as np
 
-from sbnc.cli import write_json
+from sbnc.io import write_json
 from sbnc.experiments.table1 import Table1Config, run_sweep
 from sbnc.planners.sbnc import DEFAULT_ACTIONS
 

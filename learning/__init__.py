@@ -32,7 +32,6 @@ _EXPORTS: dict[str, str] = {
     "SelfPlayConfig": "learning.config",
     "preset": "learning.config",
     "SelfPlay": "learning.selfplay",
-    "open_loop_cost": "learning.selfplay",
     "run_selfplay": "learning.selfplay",
 }
 

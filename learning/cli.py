@@ -32,8 +32,8 @@ _OVERRIDES: dict[str, str] = {
 def add_selfplay_parser(sub: argparse._SubParsersAction) -> None:
     """Add the ``selfplay`` subcommand to the ``sbnc`` parser's subparsers."""
     from learning.config import PRESETS
+    from sbnc.argtypes import positive_float, positive_int
     from sbnc.backends import BACKEND_NAMES
-    from sbnc.cli import positive_float, positive_int
     from sbnc.planners import PLANNER_NAMES
     from sbnc.tasks import TASK_NAMES
 
@@ -90,7 +90,7 @@ def run_selfplay_command(args: argparse.Namespace) -> int:
     """Run ``sbnc selfplay``; returns the exit code (bad input raises ValueError)."""
     from learning.config import preset
     from learning.selfplay import run_selfplay
-    from sbnc.cli import write_json
+    from sbnc.io import write_json
     from sbnc.provenance import device_description
 
     overrides: dict[str, Any] = {

@@ -34,12 +34,11 @@ that is killed and resumed ends bit-for-bit where an uninterrupted run ends.
 from __future__ import annotations
 
 import time
-from functools import cached_property, partial
+from functools import cached_property
 from pathlib import Path
 from typing import Any
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 import torch
 from tqdm.auto import tqdm
@@ -60,7 +59,8 @@ from learning.train import data_parallel_size, fit, make_optimizer
 from sbnc.backends import default_backend, get_backend
 from sbnc.io import write_json
 from sbnc.planners import make_planner
-from sbnc.tasks import ModelParams, SimState, Task, get_task
+from sbnc.rollout import open_loop_cost
+from sbnc.tasks import SimState, Task, get_task
 
 STATS_STATES = 4096
 """Draws from rho that fix the prior's input normalisation at l = 0. rho does not change
@@ -76,38 +76,6 @@ BEST_METRIC = "heldout/prior_cost"
 # ---------------------------------------------------------------------------
 # Evaluation
 # ---------------------------------------------------------------------------
-
-
-@partial(jax.jit, static_argnums=(0, 1))
-def _open_loop_cost(task: Task, backend: Any, s0: SimState, x: jax.Array,
-                    params: ModelParams) -> jax.Array:
-    def one(s, plan, p):
-        traj = backend.rollout(task, p, s, task.knots_to_controls(plan)[None])
-        return task.trajectory_cost(jax.tree.map(lambda a: a[0], traj))
-
-    return jax.vmap(one)(s0, x, params)
-
-
-def open_loop_cost(task: Task, s0_batch: SimState, x_batch: jax.Array, backend: Any = None,
-                   params_batch: ModelParams | None = None) -> jax.Array:
-    """Cost-to-go J(s0, x) of each plan rolled out open loop from its state.
-
-    Args:
-        task: the task.
-        s0_batch: initial states, leading axis B.
-        x_batch: plans, (B, K, m) (e.g. pi_LM's).
-        backend: rollout backend; default the planners' default backend.
-        params_batch: model parameters per state; default nominal (f_sim).
-
-    Returns:
-        (B,) costs.
-    """
-    batch = s0_batch.qpos.shape[0]
-    if params_batch is None:
-        params_batch = jax.tree.map(lambda a: jnp.broadcast_to(a, (batch, *a.shape)),
-                                    task.nominal_params())
-    backend = default_backend() if backend is None else backend
-    return _open_loop_cost(task, backend, s0_batch, jnp.asarray(x_batch), params_batch)
 
 
 def iterations_to_threshold(cost_history: np.ndarray, threshold: np.ndarray) -> np.ndarray:
@@ -335,7 +303,7 @@ class SelfPlay:
             "iteration": iteration,
             "prior_iteration": iteration - 1,
             "planner_iterations": cfg.planner_iterations,
-            "planner_config": self.planner.with_budget(cfg.planner_iterations).config_dict(),
+            "planner_config": self.planner.config_dict(),
             "backend": (self.backend or default_backend()).name,
             "selfplay_config": cfg.to_dict(),
         }

@@ -19,6 +19,7 @@ every backed-up node has ``visits = 1 + sum(visits of its children)``.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from typing import Any, NamedTuple
 
 import jax
@@ -158,22 +159,52 @@ def ucb_scores(tree: Tree, node: Array, c: float, first_play: float | None = Non
     return jnp.where(expanded, values + bonus, untried)
 
 
-def select(tree: Tree, c: float, first_play: float | None = None) -> tuple[Array, Array]:
-    """Descend from the root by :func:`ucb_scores` until an action is unexpanded.
+Scorer = Callable[[Tree, Array], Array]
+"""A selection rule: ``(tree, node) -> (A,)`` scores of the node's actions; the highest
+is followed (ties to the lowest index). Pass one to :func:`select`, as mctx passes its
+``interior_action_selection_fn``."""
 
-    Ties go to the lowest action index, so a node's unexpanded actions are tried in
-    index order (before any of them is revisited, unless ``first_play`` is set).
+
+def ucb(c: float) -> Scorer:
+    """Alg. 1's rule: UCB on normalised values, every untried action first (in order)."""
+    return lambda tree, node: ucb_scores(tree, node, c)
+
+
+def first_play_ucb(c: float, urgency: float) -> Scorer:
+    """UCB with first-play urgency: an untried action scores ``urgency`` below its parent.
+
+    A child that beats its parent by more than the urgency is followed before the
+    parent's other actions are tried, so good paths grow deep.
+    """
+    return lambda tree, node: ucb_scores(tree, node, c, urgency)
+
+
+def select(tree: Tree, scorer: Scorer, max_depth: int | None = None) -> tuple[Array, Array]:
+    """Descend from the root by ``scorer`` until the chosen action is unexpanded.
+
+    Args:
+        tree: the tree.
+        scorer: the selection rule (:func:`ucb`, :func:`first_play_ucb` or any
+            :data:`Scorer`).
+        max_depth: the deepest a node may lie (edges from the root); None for no limit.
+            The descent stops at a node of depth ``max_depth - 1`` and returns its chosen
+            action even when that child exists: :func:`expand` then re-expands the child
+            in place, so the tree never grows past ``max_depth``.
 
     Returns:
         ``(node, action)``: the node to expand and the action to expand it with.
     """
+    if max_depth is not None and max_depth < 1:
+        raise ValueError(f"max_depth must be None or >= 1, got {max_depth}")
 
     def body(carry):
         node, _, _ = carry
-        action = jnp.argmax(ucb_scores(tree, node, c, first_play)).astype(jnp.int32)
+        action = jnp.argmax(scorer(tree, node)).astype(jnp.int32)
         child = tree.children[node, action]
-        at_leaf = child == UNSET
-        return jnp.where(at_leaf, node, child), action, at_leaf
+        stop = child == UNSET
+        if max_depth is not None:
+            stop = stop | (tree.depth[node] + 1 >= max_depth)
+        return jnp.where(stop, node, child), action, stop
 
     node, action, _ = jax.lax.while_loop(
         lambda carry: ~carry[2],
@@ -187,14 +218,18 @@ def expand(tree: Tree, parent: Array, action: Array, data: Any, cost: Array
            ) -> tuple[Tree, Array]:
     """Add the child of ``parent`` reached by ``action``, with its payload and cost.
 
-    The child starts with no visits; :func:`backup` gives it its first. When the tree
-    is full nothing is written and the returned index is ``UNSET``.
+    The child starts with no visits; :func:`backup` gives it its first. If the child
+    exists already (a ``max_depth`` stop in :func:`select`), its payload and cost are
+    overwritten in place and its statistics kept. When a new child does not fit, nothing
+    is written and the returned index is ``UNSET``.
 
     Returns:
         ``(tree, child)``: the new tree and the child's index.
     """
-    index = tree.num_nodes
-    fits = index < tree.capacity
+    existing = tree.children[parent, action]
+    known = existing != UNSET
+    index = jnp.where(known, existing, tree.num_nodes)
+    fits = known | (tree.num_nodes < tree.capacity)
     # An index past the end makes every write below a no-op when the tree is full.
     slot = jnp.where(fits, index, tree.capacity)
 
@@ -205,13 +240,11 @@ def expand(tree: Tree, parent: Array, action: Array, data: Any, cost: Array
     tree = tree._replace(
         parent=write(tree.parent, parent),
         action=write(tree.action, action),
-        children=tree.children.at[parent, action].set(
-            jnp.where(fits, index, tree.children[parent, action])
-        ),
+        children=tree.children.at[parent, action].set(jnp.where(fits, index, existing)),
         depth=write(tree.depth, tree.depth[parent] + 1),
         cost=write(tree.cost, cost),
         data=jax.tree.map(write, tree.data, data),
-        num_nodes=tree.num_nodes + fits.astype(jnp.int32),
+        num_nodes=tree.num_nodes + (fits & ~known).astype(jnp.int32),
     )
     return tree, child
 

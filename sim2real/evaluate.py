@@ -22,7 +22,6 @@ import sys
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, replace
-from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -97,10 +96,11 @@ def evaluate(config: Sim2RealConfig, progress: bool = True,
     import numpy as np
     from tqdm.auto import tqdm
 
-    from learning import load_prior, open_loop_cost, read_checkpoint, warm_start
+    from learning import load_prior, read_checkpoint, warm_start
     from sbnc.backends import get_backend
+    from sbnc.mpc import run_mpc
     from sbnc.planners import make_planner
-    from sbnc.planners.base import mpc_control_step
+    from sbnc.rollout import open_loop_cost
     from sbnc.tasks import get_task
 
     task_name = read_checkpoint(config.checkpoint)["task"]
@@ -140,7 +140,7 @@ def evaluate(config: Sim2RealConfig, progress: bool = True,
     raw = {
         "task": task_name,
         "config": asdict(config),
-        "planner": planner.with_budget(config.iterations).config_dict(),
+        "planner": planner.config_dict(),
         "curves_all": {k: v.tolist() for k, v in curves.items()},
         "final_all": {k: v.tolist() for k, v in finals.items()},
         "closed_loop": closed,
@@ -151,50 +151,32 @@ def evaluate(config: Sim2RealConfig, progress: bool = True,
     if config.mpc_steps:
         budgets = {"pi_LM": 0, "pi_SBPC": config.mpc_iterations,
                    "pi_SBPC+LM": config.mpc_iterations}
-        # One compiled control step per budget: pi_SBPC and pi_SBPC+LM share theirs.
-        steps = {
-            iters: jax.jit(jax.vmap(partial(mpc_control_step, planner, task, backend, iters)))
-            for iters in set(budgets.values())
-        }
+
+        def observe(t: int, states):
+            if not config.state_noise:
+                return states
+            noise_keys = jax.random.split(jax.random.fold_in(k_noise, t + 1), m * s)
+            return jax.vmap(task.state_noise)(noise_keys, states)
+
+        def prior_plan(t: int, seen, shifted):
+            del t, shifted
+            return warm_start(prior, task, seen)
+
         for name, iters in budgets.items():
-            carry = (s0, warm_start(None, task, s0), jnp.zeros(m * s, jnp.int32))
-            stage_costs = []
-            for t, key in enumerate(jax.random.split(k_mpc, config.mpc_steps)):
-                state, plan, spent = carry
-                seen = state
-                if config.state_noise:
-                    noise_keys = jax.random.split(jax.random.fold_in(k_noise, t + 1), m * s)
-                    seen = jax.vmap(task.state_noise)(noise_keys, state)
-                if name != "pi_SBPC":
-                    plan = warm_start(prior, task, seen)
-                carry, out = steps[iters](params, params, (state, plan, spent),
-                                          jax.random.split(key, m * s), seen)
-                stage_costs.append(np.asarray(out[2]))
-            err, term = _final_error(task, backend, params, carry[0])
+            # pi_LM acts on the prior's plan alone; pi_SBPC+LM replans from it each step;
+            # pi_SBPC warm-starts from its own shifted plan.
+            episode = run_mpc(planner, task, s0, k_mpc, steps=config.mpc_steps,
+                              iterations=iters, params=params, backend=backend,
+                              observe=observe,
+                              warm_start=None if name == "pi_SBPC" else prior_plan)
             closed[name] = {
-                "final_error": np.asarray(err).tolist(),
-                "episode_cost": (np.sum(stage_costs, axis=0) + np.asarray(term)).tolist(),
-                "evaluations": np.asarray(carry[2]).tolist(),
+                "final_error": np.asarray(episode.final_error).tolist(),
+                "episode_cost": np.asarray(episode.episode_cost).tolist(),
+                "evaluations": np.asarray(episode.dynamics_evaluations).tolist(),
             }
             bar.update()
     bar.close()
     return raw
-
-
-def _final_error(task, backend, params, state):
-    """(goal error, terminal cost) of each final state, from one zero-length look."""
-    import jax
-    import jax.numpy as jnp
-
-    def one(p, st):
-        # One held step with the current actuation gives the sensor readings at st.
-        ctrl = jnp.broadcast_to(task.nominal_controls()[0], (1, 1, task.nu))
-        traj = backend.rollout(task, p, st, ctrl)
-        sens = traj.sensordata[0, 0]
-        return (task.goal_error(st.qpos, st.qvel, sens),
-                task.terminal_cost(st.qpos, st.qvel, sens))
-
-    return jax.jit(jax.vmap(one))(params, state)
 
 
 def iterations_to_reach(curve, target: float) -> int | None:
@@ -235,7 +217,7 @@ def write_outputs(out_dir: Path, raw: dict[str, Any], rows: list[dict[str, Any]]
     """Write fig6.png, sim2real.md, sim2real.csv and sim2real.json."""
     import numpy as np
 
-    from sbnc.cli import write_json
+    from sbnc.io import write_json
     from sbnc.plotting import plot_cost_curves
 
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -280,8 +262,8 @@ def write_outputs(out_dir: Path, raw: dict[str, Any], rows: list[dict[str, Any]]
 
 def add_sim2real_parser(sub: argparse._SubParsersAction) -> None:
     """Register ``sbnc sim2real``."""
+    from sbnc.argtypes import positive_int
     from sbnc.backends import BACKEND_NAMES
-    from sbnc.cli import positive_int
 
     p = sub.add_parser(
         "sim2real",
@@ -312,7 +294,7 @@ def add_sim2real_parser(sub: argparse._SubParsersAction) -> None:
 
 def run_sim2real_command(args: argparse.Namespace) -> int:
     """Run ``sbnc sim2real`` from parsed arguments."""
-    from sbnc.cli import with_flags
+    from sbnc.argtypes import with_flags
     from sbnc.provenance import device_description, git_commit
 
     config = PRESETS[args.preset] if args.preset else Sim2RealConfig()

@@ -6,7 +6,7 @@ import json
 
 import pytest
 
-from sbnc.cli import main
+from sbnc_cli import main
 
 
 @pytest.mark.parametrize(

@@ -74,7 +74,7 @@ def random_search(key, capacity, num_actions, expansions, c=1.0):
     tree = tree_lib.init(capacity, num_actions, jnp.zeros(()))
 
     def body(i, tree):
-        node, action = tree_lib.select(tree, c)
+        node, action = tree_lib.select(tree, tree_lib.ucb(c))
         u = jax.random.uniform(jax.random.fold_in(key, i))
         cost = jnp.where(u < 0.1, jnp.inf, 10.0 * u)
         tree, child = tree_lib.expand(tree, node, action, cost, cost)
@@ -111,7 +111,7 @@ def test_tree_expands_unvisited_actions_first_in_order():
     np.testing.assert_array_equal(tree.children[0], [1, 2, 3, 4])
     np.testing.assert_array_equal(tree.action[1:5], [0, 1, 2, 3])
     # Once the root is full, selection descends into one of its children.
-    node, action = tree_lib.select(tree, 1.0)
+    node, action = tree_lib.select(tree, tree_lib.ucb(1.0))
     assert 1 <= int(node) <= 4 and int(action) == 0
 
 
@@ -129,8 +129,8 @@ def test_first_play_scores_untried_actions_below_the_parent():
     np.testing.assert_allclose(scores, [1.0 + bonus, 0.0 + bonus, 0.5 - r + bonus], rtol=1e-6)
     # The untried action beats the bad child but not the good one, so selection descends
     # into node 1 (which has no children yet) instead of expanding the root's third action.
-    assert tuple(int(a) for a in tree_lib.select(tree, c, first_play=r)) == (1, 0)
-    assert tuple(int(a) for a in tree_lib.select(tree, c)) == (0, 2)
+    assert tuple(int(a) for a in tree_lib.select(tree, tree_lib.first_play_ucb(c, r))) == (1, 0)
+    assert tuple(int(a) for a in tree_lib.select(tree, tree_lib.ucb(c))) == (0, 2)
 
 
 def test_first_play_grows_deeper_trees_with_the_same_invariants():
@@ -140,7 +140,9 @@ def test_first_play_grows_deeper_trees_with_the_same_invariants():
         tree = tree_lib.init(61, 9, jnp.zeros(()))
 
         def body(i, tree):
-            node, action = tree_lib.select(tree, 0.01, first_play)
+            scorer = (tree_lib.ucb(0.01) if first_play is None
+                      else tree_lib.first_play_ucb(0.01, first_play))
+            node, action = tree_lib.select(tree, scorer)
             # Deeper is better, as when every SBPC step improves the plan.
             depth = tree.depth[node] + 1
             cost = 10.0 / depth + jax.random.uniform(jax.random.fold_in(key, i))
@@ -157,10 +159,32 @@ def test_first_play_grows_deeper_trees_with_the_same_invariants():
         assert int(np.max(urgent.depth)) > int(np.max(plain.depth))
 
 
+def test_select_takes_any_scorer_and_max_depth():
+    """mctx-style pluggable selection; max_depth caps the tree, re-expanding in place."""
+    tree = tree_lib.init(8, 3, jnp.zeros(()))
+
+    def last_action(tree, node):
+        return jnp.arange(tree.num_actions, dtype=jnp.float32)
+
+    for step in range(4):
+        node, action = tree_lib.select(tree, last_action, max_depth=2)
+        assert int(action) == 2
+        tree, child = tree_lib.expand(tree, node, action, jnp.asarray(float(step)),
+                                      jnp.asarray(float(step)))
+        tree = tree_lib.backup(tree, child, jnp.asarray(float(step)))
+    # A chain root -> 1 -> 2, and the next two steps re-expanded node 2 in place.
+    assert int(tree.num_nodes) == 3 and int(np.max(tree.depth)) == 2
+    assert float(tree.data[2]) == 3.0 and float(tree.cost[2]) == 3.0
+    # Re-expansions add visits to the capped leaf itself, like mctx's max-depth leaves.
+    assert int(tree.visits[2]) == 3 and int(tree.visits[0]) == 5
+    with pytest.raises(ValueError, match="max_depth"):
+        tree_lib.select(tree, last_action, max_depth=0)
+
+
 def test_full_tree_is_left_unchanged():
     tree = random_search(jax.random.PRNGKey(1), 5, 3, 4)
     assert int(tree.num_nodes) == 5
-    node, action = tree_lib.select(tree, 1.0)
+    node, action = tree_lib.select(tree, tree_lib.ucb(1.0))
     grown, child = tree_lib.expand(tree, node, action, jnp.zeros(()), jnp.asarray(1.0))
     assert int(child) == tree_lib.UNSET
     backed = tree_lib.backup(grown, child, jnp.asarray(1.0))
@@ -197,9 +221,9 @@ def searched(small):
 def test_search_tree_invariants(small, searched):
     planner, result = searched
     actions = np.asarray(planner.actions)
-    assert result.final.extra.tree.capacity == 41  # plan sized the tree for 40 steps
+    assert result.final.aux.tree.capacity == 41  # plan sized the tree for 40 steps
     for b in range(3):
-        tree = unbatch(result.final, b).extra.tree
+        tree = unbatch(result.final, b).aux.tree
         n = check_tree(tree)
         assert n == 41 and int(tree.visits[0]) == 41
         parent, action = np.asarray(tree.parent)[1:n], np.asarray(tree.action)[1:n]
@@ -227,7 +251,7 @@ def test_root_cost_is_the_cost_of_x0(small):
     state = jax.jit(planner.step)(planner.init(small, x0, jax.random.PRNGKey(0)))
     traj = state.backend.rollout(small, state.params, state.s0, small.knots_to_controls(x0[None]))
     j0 = small.trajectory_cost(unbatch(traj))
-    np.testing.assert_allclose(float(state.extra.tree.cost[0]), float(j0), rtol=1e-6)
+    np.testing.assert_allclose(float(state.aux.tree.cost[0]), float(j0), rtol=1e-6)
 
 
 def test_search_disabled_is_mppi(small):
@@ -242,7 +266,7 @@ def test_search_disabled_is_mppi(small):
         np.testing.assert_allclose(out.best_x, ref.best_x, rtol=1e-6, atol=1e-7)
         np.testing.assert_allclose(out.final.x, ref.final.x, rtol=1e-6, atol=1e-7)
         np.testing.assert_array_equal(out.final.key, ref.final.key)
-        np.testing.assert_array_equal(out.final.extra.tree.depth[0], np.arange(26))
+        np.testing.assert_array_equal(out.final.aux.tree.depth[0], np.arange(26))
 
 
 def test_action_ordering(small):
@@ -263,7 +287,7 @@ def test_action_ordering(small):
 def test_theta_and_psi_stay_in_range(small):
     for scale, end in ((5.0, 1), (0.2, 0)):
         planner = SBNC(num_samples=2, actions=((scale, scale),))
-        tree = planner.plan(small, iterations=60).final.extra.tree
+        tree = planner.plan(small, key=jax.random.PRNGKey(0), iterations=60).final.aux.tree
         theta, psi = np.asarray(tree.data.theta[0]), np.asarray(tree.data.psi[0])
         assert np.all(np.isfinite(theta)) and np.all(np.isfinite(psi))
         assert theta[-1] == np.float32(planner.theta_range[end])
@@ -272,7 +296,7 @@ def test_theta_and_psi_stay_in_range(small):
 
 
 def test_deterministic_and_batched_equals_unbatched(small):
-    planner = SBNC(num_samples=SAMPLES, budget=12)
+    planner = SBNC(num_samples=SAMPLES)
     s0 = small.sample_initial_states(jax.random.PRNGKey(4), 3)
     x0 = 0.3 * jax.random.normal(jax.random.PRNGKey(6), (3, small.num_knots, small.nu))
     key = jax.random.PRNGKey(9)
@@ -289,39 +313,39 @@ def test_deterministic_and_batched_equals_unbatched(small):
             state = planner.step(state)
             return state, state.best_cost
 
-        return jax.lax.scan(body, planner.init(small, x0, key, s0=s0), None, length=12)
+        return jax.lax.scan(body, planner.init(small, x0, key, s0=s0, iterations=12), None,
+                            length=12)
 
     for i, k in enumerate(jax.random.split(key, 3)):
         state, history = unbatched(unbatch(s0, i), x0[i], k)
         np.testing.assert_allclose(history, a.cost_history[i], rtol=1e-5)
         np.testing.assert_allclose(state.best_x, a.best_x[i], rtol=1e-5, atol=1e-6)
-        np.testing.assert_array_equal(state.extra.tree.parent, a.final.extra.tree.parent[i])
+        np.testing.assert_array_equal(state.aux.tree.parent, a.final.aux.tree.parent[i])
     # The warm start is the root's iterate.
-    np.testing.assert_array_equal(a.final.extra.tree.data.x[:, 0], small.clip_controls(x0))
+    np.testing.assert_array_equal(a.final.aux.tree.data.x[:, 0], small.clip_controls(x0))
 
 
 def test_steps_beyond_the_budget_are_safe(small):
-    planner = SBNC(num_samples=SAMPLES, budget=3)
+    planner = SBNC(num_samples=SAMPLES)
     step = jax.jit(planner.step)
-    state = planner.init(small, None, jax.random.PRNGKey(0))
+    state = planner.init(small, None, jax.random.PRNGKey(0), iterations=3)
     for _ in range(3):
         state = step(state)
-    full = state.extra.tree
+    full = state.aux.tree
     beyond = []
     for _ in range(4):
         state = step(state)
         beyond.append(float(state.best_cost))
-    for before, after in zip(jax.tree.leaves(full), jax.tree.leaves(state.extra.tree),
+    for before, after in zip(jax.tree.leaves(full), jax.tree.leaves(state.aux.tree),
                              strict=True):
         np.testing.assert_array_equal(before, after)
     assert int(state.iteration) == 7
     assert int(state.evaluations) == 7 * (SAMPLES + 1) * small.horizon_steps
     # Each extra step re-evaluates the same selected transition: counted, never stored.
     assert beyond[0] <= float(np.min(full.cost)) and len(set(beyond)) == 1
-    # plan sizes the tree for any number of iterations instead.
-    assert planner.with_budget(9).budget == 9 and planner.with_budget(3) is planner
-    result = planner.plan(small, iterations=9)
-    assert int(result.final.extra.tree.num_nodes[0]) == 10
+    # plan sizes the tree for the iterations it is asked for.
+    result = planner.plan(small, key=jax.random.PRNGKey(0), iterations=9)
+    assert int(result.final.aux.tree.num_nodes[0]) == 10
 
 
 @pytest.mark.parametrize("iterations", [12, 13])
@@ -331,11 +355,11 @@ def test_rollout_depth(small, iterations):
     result = planner.plan(small, key=jax.random.PRNGKey(3), iterations=iterations)
     state = unbatch(result.final)
     expansions = -(-iterations // 3)
-    tree = state.extra.tree
+    tree = state.aux.tree
     pending = () if iterations % 3 == 0 else (expansions,)
     assert check_tree(tree, pending) == expansions + 1
     assert int(tree.visits[0]) == expansions + 1 - len(pending)
-    assert int(state.extra.phase) == iterations % 3
+    assert int(state.aux.phase) == iterations % 3
     assert int(state.evaluations) == iterations * (SAMPLES + 1) * small.horizon_steps
     # Rollout steps take part in Save Best, so it can only beat the nodes' own costs.
     assert float(state.best_cost) <= float(np.min(tree.cost))
@@ -368,7 +392,7 @@ def test_sbnc_escapes_the_cup_where_mppi_is_trapped(point_mass):
 
 def test_mpc_mode(small):
     planner = SBNC(num_samples=SAMPLES)
-    result = planner.mpc(small, key=jax.random.PRNGKey(0), steps=2, iterations=4)
+    result = planner.mpc(small, jax.random.PRNGKey(0), steps=2, iterations=4)
     assert result.controls.shape == (2, small.nu)
     assert np.isfinite(float(result.episode_cost))
     assert np.all(np.isfinite(np.asarray(result.plan_costs)))
@@ -379,7 +403,7 @@ def test_config_and_registry():
     planner = make_planner("sbnc", "point_mass")
     assert isinstance(planner, SBNC) and planner.actions == DEFAULT_ACTIONS
     assert len(DEFAULT_ACTIONS) == 9 and (0.2, 5.0) in DEFAULT_ACTIONS
-    assert planner.noise_level == 0.3 and planner.psi0 == 1.0 and planner.budget == 100
+    assert planner.noise_level == 0.3 and planner.psi0 == 1.0
     bad = [
         dict(actions=()),
         dict(actions=((1.0, -1.0),)),
@@ -391,7 +415,7 @@ def test_config_and_registry():
         dict(psi0=-1.0),
         dict(ucb_c=-1.0),
         dict(rollout_depth=-1),
-        dict(budget=0),
+        dict(max_depth=0),
         dict(temperature=0.0),
         dict(action_ordering="later"),
         dict(first_play=-0.1),

@@ -11,9 +11,10 @@ import pytest
 
 from sbnc.noise import covariance, noise_std
 from sbnc.planners import PLANNER_NAMES, make_planner
-from sbnc.planners.base import masked_softmax, mppi_weights, sbpc_update
+from sbnc.planners.base import masked_softmax, mppi_weights
 from sbnc.planners.dial import DIAL
 from sbnc.planners.mbd import MBD
+from sbnc.planners.mppi import MPPI
 from sbnc.tasks.base import Trajectory
 
 BASELINES = ("mppi", "dial", "mbd", "ps")
@@ -99,10 +100,11 @@ def test_estimator_matches_smoothed_quadratic_gradient():
     lam, sigma, n = 0.5, 0.4, 200_000
     task = Quadratic(a, c)
     state = PlannerState(
-        s0=None, params={}, x=x, key=None, noise_level=sigma, iteration=0, best_x=x,
-        best_cost=jnp.inf, evaluations=0, extra=None, task=task, backend=IdentityBackend(),
+        s0=None, params={}, x=x, key=jax.random.PRNGKey(3), noise_level=sigma, iteration=0,
+        best_x=x, best_cost=jnp.inf, evaluations=0, aux=None, task=task,
+        backend=IdentityBackend(), budget=1,
     )
-    x_new, _, _ = sbpc_update(state, jnp.full((1, 3), sigma), jax.random.PRNGKey(3), n, lam)
+    x_new = MPPI(num_samples=n, noise_level=sigma, temperature=lam).step(state).x
     estimate = np.asarray(x_new - x)[0]
     var = sigma**2
     expected = -var / (lam / a + var) * (np.asarray(x)[0] - c)
@@ -172,16 +174,43 @@ def test_warm_start_is_the_first_iterate(point_mass):
 
 
 def test_dial_schedule():
-    dial = DIAL(noise_level=0.4, beta1=0.5, beta2=2.0, schedule_iterations=10)
-    std = np.asarray(dial.noise_schedule(0.4, jnp.asarray(3.0), 5))
+    dial = DIAL(noise_level=0.4, beta1=0.5, beta2=2.0)
+    std = np.asarray(dial.noise_schedule(0.4, jnp.asarray(3.0), 10, 5))
     h = np.arange(5)
     np.testing.assert_allclose(std, 0.4 * np.exp(-3 / (0.5 * 10) - (4 - h) / (2.0 * 5)),
                                rtol=1e-5)
     assert std[-1] > std[0]
 
 
+@pytest.mark.parametrize("iterations", [10, 100])
+@pytest.mark.parametrize("name", ["dial", "mbd"])
+def test_schedules_anneal_over_the_iterations_asked_for(point_mass, name, iterations):
+    """DIAL and MBD reach their final noise level at the last iteration of any budget T.
+
+    Protects against annealing over a fixed schedule length: with T = 10 the old fixed
+    100-step schedules ran only their 10 noisiest steps.
+    """
+    planner = make_planner(name, "point_mass", num_samples=4)
+    state = planner.init(point_mass, None, jax.random.PRNGKey(0), iterations=iterations)
+    stds = []
+    for _ in range(iterations):
+        stds.append(float(np.max(planner.sampling_std(state))))
+        state = dataclasses.replace(state, iteration=state.iteration + 1)
+    stds = np.asarray(stds)
+    assert np.all(np.diff(stds) < 0), "the noise shrinks at every iteration"
+    first, last = stds[0], stds[-1]
+    if name == "mbd":
+        sigmas = np.asarray(planner.sigmas(planner.noise_level, iterations))
+        np.testing.assert_allclose([first, last], [planner.noise_level, sigmas[1]], rtol=1e-5)
+    else:
+        # The iteration factor exp(-i / (beta1 T)) ends at exp(-(T - 1) / T) ~ exp(-1).
+        np.testing.assert_allclose(last / first, np.exp(-(iterations - 1) / iterations),
+                                   rtol=1e-5)
+        assert last / first < np.exp(-0.85)
+
+
 def test_mbd_schedule_starts_at_noise_level():
-    sig = np.asarray(MBD(schedule_iterations=100).sigmas(0.3))
+    sig = np.asarray(MBD().sigmas(0.3, 100))
     assert sig.shape == (101,)
     np.testing.assert_allclose(sig[-1], 0.3, rtol=1e-6)
     assert np.all(np.diff(sig) > 0), "sigma_i grows with the diffusion step i"
@@ -189,7 +218,7 @@ def test_mbd_schedule_starts_at_noise_level():
 
 def test_mpc_mode_runs_closed_loop(pendulum):
     planner = make_planner("mppi", "pendulum", num_samples=16)
-    result = planner.mpc(pendulum, key=jax.random.PRNGKey(0), steps=6, iterations=3)
+    result = planner.mpc(pendulum, jax.random.PRNGKey(0), steps=6, iterations=3)
     assert result.states.shape == (7, pendulum.state_dim)
     assert result.controls.shape == (6, pendulum.nu)
     assert np.isfinite(float(result.episode_cost))
@@ -197,13 +226,57 @@ def test_mpc_mode_runs_closed_loop(pendulum):
     assert int(result.dynamics_evaluations) == expected
     # The executed states follow from the applied knots: replay them open loop.
     replay = pendulum.knots_to_controls(result.controls)
-    traj = planner.init(pendulum).backend.rollout(
+    traj = planner.init(pendulum, None, jax.random.PRNGKey(0)).backend.rollout(
         pendulum, pendulum.nominal_params(), pendulum.initial_state(), replay[None]
     )
     np.testing.assert_allclose(
         result.states[-1], pendulum.state_vector(jax.tree.map(lambda a: a[0, -1], traj))[0:],
         rtol=1e-4, atol=1e-5,
     )
+
+
+def test_mpc_hooks_observe_warm_start_and_real_model(pendulum):
+    """The one closed loop: its hooks decide what is planned from and what is executed."""
+    from sbnc.mpc import final_readings, run_mpc
+
+    planner = make_planner("mppi", "pendulum", num_samples=8)
+    s0 = pendulum.sample_initial_states(jax.random.PRNGKey(3), 2)
+    fixed = jnp.full((2, pendulum.num_knots, pendulum.nu), 0.5)
+    seen_steps = []
+
+    def observe(t, states):
+        seen_steps.append(t)
+        return states
+
+    # No planning: the warm start's first knot is applied at every step.
+    episode = run_mpc(planner, pendulum, s0, jax.random.PRNGKey(4), steps=3, iterations=0,
+                      observe=observe, warm_start=lambda t, seen, shifted: fixed)
+    assert seen_steps == [0, 1, 2]
+    np.testing.assert_array_equal(episode.controls, pendulum.clip_controls(fixed)[:, :3])
+    assert np.all(np.asarray(episode.dynamics_evaluations) == 0)
+    error, terminal = final_readings(pendulum, planner.init(
+        pendulum, None, jax.random.PRNGKey(0)).backend,
+        jax.tree.map(lambda a: jnp.broadcast_to(a, (2, *a.shape)), pendulum.nominal_params()),
+        episode.final_state)
+    np.testing.assert_allclose(episode.episode_cost,
+                               np.sum(episode.stage_costs, axis=1) + terminal, rtol=1e-6)
+    np.testing.assert_allclose(episode.final_error, error)
+    # A heavier executed model moves the same controls differently.
+    heavy = {k: 3.0 * v for k, v in pendulum.nominal_params().items()}
+    heavy_batch = jax.tree.map(lambda a: jnp.broadcast_to(a, (2, *a.shape)), heavy)
+    moved = run_mpc(planner, pendulum, s0, jax.random.PRNGKey(4), steps=3, iterations=0,
+                    real_params=heavy_batch, warm_start=lambda t, seen, shifted: fixed)
+    assert not np.allclose(moved.states, episode.states)
+
+
+def test_plan_progress_bar_changes_nothing(point_mass):
+    planner = quick("mppi")
+    s0, key = two_states(point_mass), jax.random.PRNGKey(8)
+    quiet = planner.plan(point_mass, s0, key=key, iterations=QUICK_ITERATIONS)
+    shown = planner.plan(point_mass, s0, key=key, iterations=QUICK_ITERATIONS, progress=True)
+    np.testing.assert_array_equal(quiet.cost_history, shown.cost_history)
+    with pytest.raises(ValueError, match="key"):
+        planner.plan(point_mass, s0, iterations=QUICK_ITERATIONS)
 
 
 def test_planner_config_validation():

@@ -10,9 +10,10 @@ import numpy as np
 import pytest
 import torch
 
-from learning import Prior, open_loop_cost
+from learning import Prior
+from sbnc.rollout import open_loop_cost
 from learning.checkpoint import make_checkpoint, save_checkpoint
-from sbnc.cli import main
+from sbnc_cli import main
 from sbnc.tasks import get_task
 from sim2real.evaluate import POLICIES, Sim2RealConfig, draw_f_real, evaluate
 

@@ -6,7 +6,7 @@ import csv
 import itertools
 import json
 
-from sbnc.cli import main
+from sbnc_cli import main
 
 PNG = b"\x89PNG\r\n\x1a\n"
 

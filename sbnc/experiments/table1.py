@@ -102,7 +102,7 @@ def run_sweep(config: Table1Config, progress: bool = True,
         out["wall_s"][name] = time.perf_counter() - start
         out["final"][name] = history[:, :, -1].tolist()
         out["history"][name] = history.tolist()
-        out["configs"][name] = planner.with_budget(config.iterations).config_dict()
+        out["configs"][name] = planner.config_dict()
         out["dynamics_evaluations"] = int(result.dynamics_evaluations[0])
         if name == "sbnc":
             from sbnc.trace import search_trace
@@ -145,7 +145,7 @@ def write_outputs(out_dir: Path, config: Table1Config, raw: dict[str, Any],
     """Write table1.md/.csv, fig3.png, fig4_theta.png, fig4_psi.png and results.json."""
     import numpy as np
 
-    from sbnc.cli import write_json
+    from sbnc.io import write_json
     from sbnc.plotting import plot_cost_curves
 
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -201,8 +201,8 @@ def write_outputs(out_dir: Path, config: Table1Config, raw: dict[str, Any],
 
 def add_table1_parser(sub: argparse._SubParsersAction) -> None:
     """Register ``sbnc table1``."""
+    from sbnc.argtypes import positive_float, positive_int
     from sbnc.backends import BACKEND_NAMES
-    from sbnc.cli import positive_float, positive_int
     from sbnc.planners import PLANNER_NAMES
     from sbnc.tasks import TASK_NAMES
 
@@ -228,7 +228,7 @@ def add_table1_parser(sub: argparse._SubParsersAction) -> None:
 
 def run_table1_command(args: argparse.Namespace) -> int:
     """Run ``sbnc table1`` from parsed arguments."""
-    from sbnc.cli import with_flags
+    from sbnc.argtypes import with_flags
     from sbnc.provenance import device_description, git_commit
 
     config = PRESETS[args.preset] if args.preset else Table1Config()

@@ -1,20 +1,28 @@
-"""The shared SBPC machinery: planner state, the sample-evaluate step, plan and MPC loops.
+"""The shared SBPC machinery: planner state, the one step template, and the plan loop.
 
-Every planner is a frozen dataclass (its configuration) with three methods:
-``init(task, x0, key, ...) -> PlannerState``, ``step(state) -> PlannerState`` (one SBPC
-iteration: N perturbed sequences and the current mean rolled out in one batched call)
-and ``plan(task, s0_batch, x0_batch, key, iterations)``, one jitted call over a batch
-of initial states. Budgets are counted in SBPC iterations and simulation steps, so
-methods are compared at equal cost.
+Every planner is a frozen dataclass (its configuration). ``init(task, x0, key, ...)``
+returns a :class:`PlannerState`; ``step(state)`` is one SBPC iteration and is the same
+template for every planner (Hydrax's ``optimize``, kept functional)::
+
+    proposal = propose(state)                  # where to sample from, with which noise
+    candidates, costs = evaluate_candidates(…) # sample -> clip -> roll out, in one call
+    x, aux = update(state, proposal, …)        # the planner's own update rule
+    return record(state, x, …)                 # best-so-far and budget, counted here only
+
+A planner overrides ``sampling_std`` and ``update`` (SBNC, whose step is a search, also
+``propose`` and ``init_aux``). ``plan`` runs the steps for a batch of initial states in
+one jitted call; budgets are counted in SBPC iterations and simulation steps, so methods
+are compared at equal cost.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import itertools
 from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import partial
-from typing import Any, NamedTuple
+from typing import Any, Generic, NamedTuple, TypeVar, final
 
 import jax
 import jax.numpy as jnp
@@ -23,22 +31,25 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from tqdm.auto import tqdm
 
 from sbnc.backends import default_backend
+from sbnc.mpc import MPCResult, run_mpc
 from sbnc.tasks.base import ModelParams, SimState, Task
 
 Array = jax.Array
+AuxT = TypeVar("AuxT")
+"""A planner's own state between iterations (SBNC: its search tree; others: None)."""
 
 
 @partial(
     jax.tree_util.register_dataclass,
     data_fields=[
         "s0", "params", "x", "key", "noise_level", "iteration", "best_x", "best_cost",
-        "evaluations", "extra",
+        "evaluations", "aux",
     ],
-    meta_fields=["task", "backend"],
+    meta_fields=["task", "backend", "budget"],
 )
 @dataclass
-class PlannerState:
-    """Everything a planner needs between iterations (a pytree; the task is static).
+class PlannerState(Generic[AuxT]):
+    """Everything a planner needs between iterations (a pytree; task, backend, budget static).
 
     Attributes:
         s0: the initial state being planned from.
@@ -48,13 +59,17 @@ class PlannerState:
         noise_level: the (initial) noise level in use; the planner's configured value
             unless ``init``/``plan`` overrode it (a traced value, so a sweep over noise
             levels compiles once).
-        iteration: SBPC iterations done.
+        iteration: SBPC iterations done; with ``budget`` it is where annealing
+            schedules (DIAL, MBD) stand.
         best_x: the lowest-cost sequence evaluated so far.
         best_cost: its cost-to-go J(s0, best_x) (inf before the first iteration).
         evaluations: simulation steps spent (the dynamics-evaluation budget).
-        extra: planner-specific state (e.g. the SBNC search tree), or None.
+        aux: the planner's own typed state (SBNC: :class:`sbnc.planners.sbnc.SearchState`),
+            or None.
         task: the task (static).
         backend: the rollout backend (static).
+        budget: the SBPC iterations this run is given (static): schedules anneal over it
+            and SBNC sizes its tree for it.
     """
 
     s0: SimState
@@ -66,9 +81,28 @@ class PlannerState:
     best_x: Array
     best_cost: Array
     evaluations: Array
-    extra: Any
+    aux: AuxT
     task: Task
     backend: Any
+    budget: int
+
+
+class Proposal(NamedTuple):
+    """Where one SBPC step samples: the sequence it perturbs, the noise and the keys.
+
+    Attributes:
+        x: the sequence the N perturbations are drawn around (candidate 0).
+        std: per-knot noise standard deviation, broadcastable to (K, m).
+        noise_key: key of this step's perturbations.
+        next_key: the key the state carries to the next step.
+        context: anything ``update`` needs from the proposal (SBNC: the selected node).
+    """
+
+    x: Array
+    std: Array
+    noise_key: Array
+    next_key: Array
+    context: Any = None
 
 
 class PlanResult(NamedTuple):
@@ -91,48 +125,31 @@ class PlanResult(NamedTuple):
     final: PlannerState
 
 
-class MPCResult(NamedTuple):
-    """A closed-loop episode: replan, apply the first knot, shift, repeat.
-
-    Attributes:
-        states: the executed states, flat vectors of shape (S + 1, nq + nv).
-        controls: the applied knot at each control step, (S, m).
-        stage_costs: dt-weighted running cost of each control step, (S,).
-        episode_cost: sum of stage costs plus the terminal cost of the last state.
-        plan_costs: the planner's best cost-to-go at each replan, (S,).
-        dynamics_evaluations: simulation steps the planner spent in total.
-    """
-
-    states: Array
-    controls: Array
-    stage_costs: Array
-    episode_cost: Array
-    plan_costs: Array
-    dynamics_evaluations: Array
-
-
 # ---------------------------------------------------------------------------
-# The SBPC step of eq. (2)-(3), shared by every planner
+# The pieces of eq. (2)-(3) every planner shares
 # ---------------------------------------------------------------------------
 
 
-def evaluate_candidates(state: PlannerState, std: Array, key: Array, num_samples: int):
-    """Perturb the iterate and roll out the perturbed sequences and the iterate itself.
+def evaluate_candidates(
+    state: PlannerState, x: Array, std: Array, key: Array, num_samples: int
+) -> tuple[Array, Array]:
+    """Perturb ``x`` and roll out the perturbed sequences and ``x`` itself.
 
     Args:
-        state: the planner state (its task, backend, s0, params and x are used).
+        state: the planner state (its task, backend, s0 and params are used).
+        x: the sequence to perturb, (K, m).
         std: per-knot noise standard deviation, broadcastable to (K, m).
         key: PRNG key for the perturbations.
         num_samples: N.
 
     Returns:
-        ``(candidates, costs)``: the clipped sequences, (N + 1, K, m) with the iterate
-        first, and their cost-to-go, (N + 1,), non-finite costs replaced by +inf.
+        ``(candidates, costs)``: the clipped sequences, (N + 1, K, m) with ``x`` first,
+        and their cost-to-go, (N + 1,), non-finite costs replaced by +inf.
     """
     task = state.task
-    eps = jax.random.normal(key, (num_samples, *state.x.shape), state.x.dtype)
-    samples = task.clip_controls(state.x + jnp.broadcast_to(std, state.x.shape) * eps)
-    candidates = jnp.concatenate([state.x[None], samples], axis=0)
+    eps = jax.random.normal(key, (num_samples, *x.shape), x.dtype)
+    samples = task.clip_controls(x + jnp.broadcast_to(std, x.shape) * eps)
+    candidates = jnp.concatenate([x[None], samples], axis=0)
     traj = state.backend.rollout(
         task, state.params, state.s0, task.knots_to_controls(candidates)
     )
@@ -166,22 +183,19 @@ def mppi_weights(costs: Array, temperature: float) -> Array:
     return masked_softmax(-costs / temperature)
 
 
-def sbpc_update(state: PlannerState, std: Array, key: Array, num_samples: int, temperature: float):
-    """One step of eq. (2)-(3): x <- x + sum_i w_i y_i, with y_i ~ N(0, diag(std^2)).
+def mppi_mean(proposal: Proposal, candidates: Array, costs: Array, temperature: float) -> Array:
+    """Eq. (2)-(3): x <- x + sum_i w_i y_i, the MPPI weighted mean of the perturbations.
 
     With step size eta = Sigma the score estimate of eq. (3) turns eq. (2) into this
-    weighted mean, the MPPI update; samples are clipped before they are weighted.
-
-    Returns:
-        ``(x_new, candidates, costs)`` as in :func:`evaluate_candidates`.
+    weighted mean; samples are clipped before they are weighted, and an all-non-finite
+    draw keeps the proposal's sequence.
     """
-    candidates, costs = evaluate_candidates(state, std, key, num_samples)
     weights = mppi_weights(costs[1:], temperature)
-    return weighted_mean(weights, candidates[1:], state.x), candidates, costs
+    return weighted_mean(weights, candidates[1:], proposal.x)
 
 
 def record(state: PlannerState, x_new: Array, candidates: Array, costs: Array, key: Array,
-           extra: Any = None) -> PlannerState:
+           aux: Any) -> PlannerState:
     """Advance the state after one SBPC iteration: new iterate, best-so-far and budget."""
     i = jnp.argmin(costs)
     better = costs[i] < state.best_cost
@@ -193,7 +207,7 @@ def record(state: PlannerState, x_new: Array, candidates: Array, costs: Array, k
         best_x=jnp.where(better, candidates[i], state.best_x),
         best_cost=jnp.where(better, costs[i], state.best_cost),
         evaluations=state.evaluations + candidates.shape[0] * state.task.horizon_steps,
-        extra=extra,
+        aux=aux,
     )
 
 
@@ -204,7 +218,9 @@ def record(state: PlannerState, x_new: Array, candidates: Array, costs: Array, k
 
 @dataclass(frozen=True)
 class Planner:
-    """Base planner: configuration fields plus ``init``, ``step``, ``plan`` and ``mpc``.
+    """Base planner: configuration fields, the step template, ``plan`` and ``mpc``.
+
+    Subclasses set ``name`` and override :meth:`sampling_std` and :meth:`update`.
 
     Attributes:
         num_samples: N, perturbed sequences per iteration.
@@ -225,30 +241,34 @@ class Planner:
     def init(
         self,
         task: Task,
-        x0: Array | None = None,
-        key: Array | None = None,
+        x0: Array | None,
+        key: Array,
         s0: SimState | None = None,
         params: ModelParams | None = None,
         backend: Any = None,
         noise_level: Array | float | None = None,
+        iterations: int = 100,
     ) -> PlannerState:
         """Start planning.
 
         Args:
             task: the task to plan for.
-            x0: the initial iterate (warm start), (K, m); default the task's nominal plan.
-            key: PRNG key; default ``PRNGKey(0)``.
+            x0: the initial iterate (warm start), (K, m); None for the task's nominal plan.
+            key: PRNG key of the run.
             s0: the initial state; default the task's nominal initial state.
             params: model parameters for the rollouts; default the nominal (f_sim) ones.
             backend: rollout backend; default auto (MJX with a GPU, else the C engine).
             noise_level: overrides the configured ``noise_level`` (may be traced).
+            iterations: the run's budget in SBPC iterations (``PlannerState.budget``).
         """
+        if not (isinstance(iterations, int) and iterations >= 1):
+            raise ValueError(f"iterations must be an integer >= 1, got {iterations!r}")
         x0 = task.nominal_controls() if x0 is None else task.clip_controls(jnp.asarray(x0))
         state = PlannerState(
             s0=task.initial_state() if s0 is None else s0,
             params=task.nominal_params() if params is None else params,
             x=x0,
-            key=jax.random.PRNGKey(0) if key is None else key,
+            key=key,
             noise_level=jnp.asarray(
                 self.noise_level if noise_level is None else noise_level, jnp.float32
             ),
@@ -256,33 +276,51 @@ class Planner:
             best_x=x0,
             best_cost=jnp.full((), jnp.inf, x0.dtype),
             evaluations=jnp.zeros((), jnp.int32),
-            extra=None,
+            aux=None,
             task=task,
             backend=default_backend() if backend is None else backend,
+            budget=iterations,
         )
-        return dataclasses.replace(state, extra=self.init_extra(state))
-
-    def with_budget(self, iterations: int) -> Planner:
-        """This planner configured for a run of ``iterations`` SBPC steps.
-
-        Planners whose state is sized by the budget (the SBNC tree) override this;
-        :meth:`plan` and the command line call it before planning.
-        """
-        del iterations
-        return self
+        return dataclasses.replace(state, aux=self.init_aux(state))
 
     def config_dict(self) -> dict[str, Any]:
         """The configuration as plain Python values (for result files)."""
         return {"planner": self.name, **dataclasses.asdict(self)}
 
-    def init_extra(self, state: PlannerState) -> Any:
-        """Planner-specific state for ``PlannerState.extra``; none by default."""
+    # Hooks -------------------------------------------------------------------
+
+    def init_aux(self, state: PlannerState) -> Any:
+        """The planner's own state for ``PlannerState.aux``; none by default."""
         del state
         return None
 
-    def step(self, state: PlannerState) -> PlannerState:
-        """One SBPC iteration."""
+    def sampling_std(self, state: PlannerState) -> Array:
+        """The noise standard deviation of this iteration, broadcastable to (K, m)."""
         raise NotImplementedError
+
+    def propose(self, state: PlannerState) -> Proposal:
+        """Sample around the iterate with :meth:`sampling_std`, keys split MPPI's way."""
+        key, sub = jax.random.split(state.key)
+        return Proposal(state.x, self.sampling_std(state), sub, key)
+
+    def update(self, state: PlannerState, proposal: Proposal, candidates: Array, costs: Array
+               ) -> tuple[Array, Any]:
+        """The new iterate (and ``aux``) from the evaluated candidates (iterate first)."""
+        raise NotImplementedError
+
+    # The template --------------------------------------------------------------
+
+    @final
+    def step(self, state: PlannerState) -> PlannerState:
+        """One SBPC iteration: propose, evaluate N + 1 sequences, update, record."""
+        proposal = self.propose(state)
+        candidates, costs = evaluate_candidates(
+            state, proposal.x, proposal.std, proposal.noise_key, self.num_samples
+        )
+        x, aux = self.update(state, proposal, candidates, costs)
+        return record(state, x, candidates, costs, proposal.next_key, aux)
+
+    # Loops ---------------------------------------------------------------------
 
     def plan(
         self,
@@ -296,6 +334,7 @@ class Planner:
         noise_level_batch: Array | None = None,
         keys: Array | None = None,
         devices: Sequence[jax.Device] | None = None,
+        progress: bool | str = False,
     ) -> PlanResult:
         """Plan a batch of initial states in one jitted call, sharded over devices.
 
@@ -307,7 +346,7 @@ class Planner:
             task: the task.
             s0_batch: initial states with a leading batch axis B; default one nominal state.
             x0_batch: warm starts, (B, K, m); default the nominal plan for every state.
-            key: PRNG key, split into one key per state; default ``PRNGKey(0)``.
+            key: PRNG key, split into one key per state; ``key`` or ``keys`` is required.
             iterations: SBPC iterations per state (T >= 1).
             params_batch: model parameters per state (leading axis B); default nominal.
             backend: rollout backend; default auto (MJX with a GPU, else the C engine).
@@ -317,6 +356,7 @@ class Planner:
                 (e.g. the same seed's key for every theta0 of a sweep).
             devices: the devices to shard the batch over; default every local device.
                 At most B are used; with one device nothing is sharded.
+            progress: show a progress bar over iterations (a string is its label).
 
         Returns:
             A :class:`PlanResult` with batch axis B. With several devices its arrays
@@ -337,25 +377,29 @@ class Planner:
         if noise_level_batch is None:
             noise_level_batch = jnp.full((batch,), self.noise_level, jnp.float32)
         if keys is None:
-            keys = jax.random.split(jax.random.PRNGKey(0) if key is None else key, batch)
+            if key is None:
+                raise ValueError("plan needs a PRNG key: pass key= or keys=")
+            keys = jax.random.split(key, batch)
         backend = default_backend() if backend is None else backend
         inputs = (s0_batch, x0_batch, keys, params_batch, noise_level_batch)
         used = list(jax.local_devices() if devices is None else devices)[:batch]
         if not used:
             raise ValueError("devices must hold at least one device")
-        if len(used) == 1:
-            if devices is not None:
-                inputs = jax.device_put(inputs, used[0])
-            return _plan_batch(self.with_budget(iterations), task, backend, iterations, *inputs)
-        mesh = Mesh(np.asarray(used), ("batch",))
-        split = NamedSharding(mesh, PartitionSpec("batch"))
-        padded = -(-batch // len(used)) * len(used)
-        if padded != batch:
-            # Repeats of the last state fill every shard to the same size; they are planned
-            # like the others (from their own copy of its key) and dropped below.
-            inputs = _take(inputs, np.minimum(np.arange(padded), batch - 1))
-        result = _plan_batch(self.with_budget(iterations), task, backend, iterations,
-                             *jax.device_put(inputs, split))
+        label = progress if isinstance(progress, str) else f"{self.name} on {task.name}"
+        with _progress_bar(iterations, label, enabled=bool(progress)) as bar_id:
+            if len(used) == 1:
+                if devices is not None:
+                    inputs = jax.device_put(inputs, used[0])
+                return _plan_batch(self, task, backend, iterations, bar_id, *inputs)
+            mesh = Mesh(np.asarray(used), ("batch",))
+            split = NamedSharding(mesh, PartitionSpec("batch"))
+            padded = -(-batch // len(used)) * len(used)
+            if padded != batch:
+                # Repeats of the last state fill every shard to the same size; they are
+                # planned like the others (from their own copy of its key) and dropped below.
+                inputs = _take(inputs, np.minimum(np.arange(padded), batch - 1))
+            result = _plan_batch(self, task, backend, iterations, bar_id,
+                                 *jax.device_put(inputs, split))
         arrays = result._replace(iterations=None)
         if padded == batch:
             # Outputs that are equal for every state (iteration counts, budgets) come out
@@ -371,8 +415,8 @@ class Planner:
     def mpc(
         self,
         task: Task,
+        key: Array,
         s0: SimState | None = None,
-        key: Array | None = None,
         steps: int = 20,
         iterations: int = 10,
         x0: Array | None = None,
@@ -381,12 +425,15 @@ class Planner:
         backend: Any = None,
         progress: bool = False,
     ) -> MPCResult:
-        """Closed-loop MPC: plan, apply the first knot on the real model, shift, replan.
+        """Closed-loop MPC from one state: plan, apply the first knot, shift, replan.
+
+        A one-state call of :func:`sbnc.mpc.run_mpc`, the one closed loop, which also
+        takes state-estimate and warm-start hooks and batches of states.
 
         Args:
             task: the task.
+            key: PRNG key of the episode.
             s0: the initial state; default nominal.
-            key: PRNG key; default ``PRNGKey(0)``.
             steps: control steps S (each lasts ``task.steps_per_knot`` simulation steps).
             iterations: SBPC iterations per replan.
             x0: the first warm start; default the nominal plan.
@@ -394,36 +441,47 @@ class Planner:
             real_params: the executed model; default ``params``.
             backend: rollout backend; default auto (MJX with a GPU, else the C engine).
             progress: show a progress bar over control steps.
+
+        Returns:
+            The episode, without a batch axis.
         """
-        if not (isinstance(steps, int) and steps >= 1 and isinstance(iterations, int)
-                and iterations >= 1):
-            raise ValueError("steps and iterations must be integers >= 1")
         s0 = task.initial_state() if s0 is None else s0
-        x0 = task.nominal_controls() if x0 is None else x0
-        params = task.nominal_params() if params is None else params
-        real_params = params if real_params is None else real_params
-        backend = default_backend() if backend is None else backend
-        keys = jax.random.split(jax.random.PRNGKey(0) if key is None else key, steps)
-        carry = (s0, x0, jnp.zeros((), jnp.int32))
-        planner = self.with_budget(iterations)
-        outs = []
-        # A Python loop over one jitted control step: each replan is a full jitted
-        # plan, so the loop costs nothing measurable and gives a progress bar.
-        for i in tqdm(range(steps), desc=f"mpc {self.name}", disable=not progress, leave=False):
-            carry, out = _mpc_step(planner, task, backend, iterations, params, real_params,
-                                   carry, keys[i])
-            outs.append(out)
-        s_last, _, spent = carry
-        states, controls, stages, plan_costs, sens = jax.tree.map(lambda *a: jnp.stack(a), *outs)
-        stage_total = jnp.sum(stages)
-        return MPCResult(
-            states=jnp.concatenate([task.state_vector(s0)[None], states], axis=0),
-            controls=controls,
-            stage_costs=stages,
-            episode_cost=stage_total + task.terminal_cost(s_last.qpos, s_last.qvel, sens[-1]),
-            plan_costs=plan_costs,
-            dynamics_evaluations=spent,
-        )
+        # None (a default) is an empty pytree, so it stays None.
+        batched = jax.tree.map(lambda a: jnp.asarray(a)[None], (s0, x0, params, real_params))
+        result = run_mpc(self, task, batched[0], key, steps=steps, iterations=iterations,
+                         x0=batched[1], params=batched[2], real_params=batched[3],
+                         backend=backend, progress=progress)
+        return jax.tree.map(lambda a: a[0], result)
+
+
+_BARS: dict[int, Any] = {}
+"""Open progress bars of running ``plan`` calls, by id (a traced argument, so a new bar
+needs no recompilation)."""
+_BAR_IDS = itertools.count(1)
+
+
+class _progress_bar:  # noqa: N801 - used as a context manager, like contextlib's
+    """A tqdm bar that the jitted plan loop advances through a host callback."""
+
+    def __init__(self, total: int, label: str, enabled: bool) -> None:
+        self.id = next(_BAR_IDS) if enabled else 0
+        if enabled:
+            _BARS[self.id] = tqdm(total=total, desc=label, leave=False)
+
+    def __enter__(self) -> Array:
+        return jnp.asarray(self.id, jnp.int32)
+
+    def __exit__(self, *exc: Any) -> None:
+        bar = _BARS.pop(self.id, None)
+        if bar is not None:
+            bar.close()
+
+
+def _advance(bar_id: Array, iteration: Array) -> None:
+    bar = _BARS.get(int(bar_id))
+    # Sharded runs call back once per device: set the count instead of adding to it.
+    if bar is not None and int(iteration) + 1 > bar.n:
+        bar.update(int(iteration) + 1 - bar.n)
 
 
 @jax.jit
@@ -433,64 +491,28 @@ def _take(tree: Any, idx: Array) -> Any:
 
 
 @partial(jax.jit, static_argnums=(0, 1, 2, 3))
-def _plan_batch(planner, task, backend, iterations, s0, x0, keys, params, levels) -> PlanResult:
-    def single(s0, x0, key, params, level):
-        state = planner.init(task, x0, key, s0=s0, params=params, backend=backend,
-                             noise_level=level)
+def _plan_batch(planner, task, backend, iterations, bar_id, s0, x0, keys, params, levels
+                ) -> PlanResult:
+    state = jax.vmap(
+        lambda s0, x0, key, params, level: planner.init(
+            task, x0, key, s0=s0, params=params, backend=backend, noise_level=level,
+            iterations=iterations)
+    )(s0, x0, keys, params, levels)
+    step = jax.vmap(planner.step)
 
-        def body(state, _):
-            state = planner.step(state)
-            return state, state.best_cost
+    def body(state, i):
+        state = step(state)
+        # A no-op on the host unless a bar is open (bar id 0 means none).
+        jax.lax.cond(bar_id > 0, lambda: jax.debug.callback(_advance, bar_id, i),
+                     lambda: None)
+        return state, state.best_cost
 
-        state, history = jax.lax.scan(body, state, None, length=iterations)
-        return state, history
-
-    final, history = jax.vmap(single)(s0, x0, keys, params, levels)
+    final, history = jax.lax.scan(body, state, jnp.arange(iterations))
     return PlanResult(
         best_x=final.best_x,
         best_cost=final.best_cost,
-        cost_history=history,
+        cost_history=history.T,
         dynamics_evaluations=final.evaluations,
         iterations=iterations,
         final=final,
     )
-
-
-def mpc_control_step(planner, task, backend, iterations, params, real_params, carry, key,
-                     observed=None):
-    """One MPC control step: replan from the (observed) state, apply the first knot.
-
-    Args:
-        planner, task, backend: as in :meth:`Planner.mpc`.
-        iterations: SBPC iterations of this replan.
-        params: the planner's model parameters.
-        real_params: the executed model's parameters.
-        carry: ``(state, warm_start, evaluations_so_far)``.
-        key: PRNG key of this replan.
-        observed: the state estimate the planner plans from (default the true state;
-            e.g. a noisy estimate); the real model always steps the true state.
-
-    Returns:
-        The next carry and ``(state_vector, applied_knot, stage_cost, plan_cost,
-        last_sensordata)`` of this step.
-    """
-    s, x, spent = carry
-    state = planner.init(task, x, key, s0=s if observed is None else observed, params=params,
-                         backend=backend)
-    state = jax.lax.fori_loop(0, iterations, lambda _, st: planner.step(st), state)
-    u = state.best_x[0]
-    traj = backend.rollout(
-        task, real_params, s, jnp.broadcast_to(u, (1, task.steps_per_knot, task.nu))
-    )
-    traj = jax.tree.map(lambda a: a[0], traj)
-    stage = task.dt * jnp.sum(
-        jax.vmap(task.running_cost)(traj.qpos, traj.qvel, traj.sensordata, traj.ctrl)
-    )
-    s_next = SimState(traj.qpos[-1], traj.qvel[-1])
-    # Warm-start the next replan with the plan shifted by one knot.
-    x_next = jnp.concatenate([state.best_x[1:], state.best_x[-1:]], axis=0)
-    out = (task.state_vector(s_next), u, stage, state.best_cost, traj.sensordata[-1])
-    return (s_next, x_next, spent + state.evaluations), out
-
-
-_mpc_step = jax.jit(mpc_control_step, static_argnums=(0, 1, 2, 3))

@@ -7,25 +7,19 @@ from dataclasses import dataclass
 import jax
 import jax.numpy as jnp
 
-from sbnc.planners.base import (
-    Planner,
-    PlannerState,
-    evaluate_candidates,
-    masked_softmax,
-    record,
-    weighted_mean,
-)
+from sbnc.planners.base import Planner, PlannerState, Proposal, masked_softmax, weighted_mean
 
 
 @dataclass(frozen=True)
 class MBD(Planner):
     """The reverse diffusion process of MBD, one reverse step per SBPC iteration.
 
-    Schedule over D = T + 1 diffusion steps: beta linear from ``beta_start`` to
-    ``beta_end``, alpha_i = 1 - beta_i, abar_i = prod_{j<=i} alpha_j and
-    sigma_i = sqrt(1 - abar_i). Iteration t runs reverse step i = T - t: draw
-    Y0_n = Ybar_i + s * sigma_i * eps_n (clipped), standardise the rewards r = -J to
-    l_n = (r_n - mean r) / (std r * tau) and set Ybar = sum_n softmax(l)_n Y0_n.
+    Schedule over D = T + 1 diffusion steps, T the run's budget (``PlannerState.budget``):
+    beta linear from ``beta_start`` to ``beta_end``, alpha_i = 1 - beta_i,
+    abar_i = prod_{j<=i} alpha_j and sigma_i = sqrt(1 - abar_i). Iteration t runs reverse
+    step i = T - t, so the last iteration runs i = 1: draw Y0_n = Ybar_i + s * sigma_i *
+    eps_n (clipped), standardise the rewards r = -J to l_n = (r_n - mean r) / (std r * tau)
+    and set Ybar = sum_n softmax(l)_n Y0_n.
 
     To sweep an initial noise level theta0 as in Table I, the whole schedule is scaled
     by s = noise_level / sigma_T, so the first (largest) sigma equals the noise level.
@@ -39,33 +33,31 @@ class MBD(Planner):
         temperature: tau, the sampling temperature on standardised rewards.
         beta_start: first beta of the schedule.
         beta_end: last beta of the schedule.
-        schedule_iterations: T, the reverse steps the schedule spans.
     """
 
     temperature: float = 0.1
     beta_start: float = 1e-4
     beta_end: float = 1e-2
-    schedule_iterations: int = 100
 
     name = "mbd"
 
-    def sigmas(self, first: jax.Array | float) -> jax.Array:
+    def sigmas(self, first: jax.Array | float, iterations: int) -> jax.Array:
         """sigma_i for i = 0 ... T (index i = reverse step), scaled so sigma_T = ``first``."""
-        betas = jnp.linspace(self.beta_start, self.beta_end, self.schedule_iterations + 1)
+        betas = jnp.linspace(self.beta_start, self.beta_end, iterations + 1)
         sigma = jnp.sqrt(1.0 - jnp.cumprod(1.0 - betas))
         return sigma * (first / sigma[-1])
 
-    def step(self, state: PlannerState) -> PlannerState:
-        key, sub = jax.random.split(state.key)
-        # Past the schedule's end keep refining at its last (smallest) level, i = 1.
-        i = jnp.maximum(self.schedule_iterations - state.iteration, 1)
-        std = self.sigmas(state.noise_level)[i]
-        candidates, costs = evaluate_candidates(state, std, sub, self.num_samples)
+    def sampling_std(self, state: PlannerState) -> jax.Array:
+        # Past the schedule's end (a step beyond the budget) keep refining at i = 1.
+        i = jnp.maximum(state.budget - state.iteration, 1)
+        return self.sigmas(state.noise_level, state.budget)[i]
+
+    def update(self, state: PlannerState, proposal: Proposal, candidates: jax.Array,
+               costs: jax.Array) -> tuple[jax.Array, None]:
         rewards = -costs[1:]
         finite = jnp.isfinite(rewards)
         count = jnp.maximum(jnp.sum(finite), 1)
         mean = jnp.sum(jnp.where(finite, rewards, 0.0)) / count
         var = jnp.sum(jnp.where(finite, (rewards - mean) ** 2, 0.0)) / count
         logits = (rewards - mean) / (jnp.maximum(jnp.sqrt(var), 1e-4) * self.temperature)
-        x = weighted_mean(masked_softmax(logits), candidates[1:], state.x)
-        return record(state, x, candidates, costs, key)
+        return weighted_mean(masked_softmax(logits), candidates[1:], proposal.x), None

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import jax
 
 from sbnc.noise import noise_std
-from sbnc.planners.base import Planner, PlannerState, record, sbpc_update
+from sbnc.planners.base import Planner, PlannerState, Proposal, mppi_mean
 
 
 @dataclass(frozen=True)
@@ -25,8 +25,9 @@ class MPPI(Planner):
 
     name = "mppi"
 
-    def step(self, state: PlannerState) -> PlannerState:
-        key, sub = jax.random.split(state.key)
-        std = noise_std(state.noise_level, 0.0, state.task.num_knots)[:, None]
-        x, candidates, costs = sbpc_update(state, std, sub, self.num_samples, self.temperature)
-        return record(state, x, candidates, costs, key)
+    def sampling_std(self, state: PlannerState) -> jax.Array:
+        return noise_std(state.noise_level, 0.0, state.task.num_knots)[:, None]
+
+    def update(self, state: PlannerState, proposal: Proposal, candidates: jax.Array,
+               costs: jax.Array) -> tuple[jax.Array, None]:
+        return mppi_mean(proposal, candidates, costs, self.temperature), None

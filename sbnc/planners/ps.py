@@ -8,7 +8,7 @@ import jax
 import jax.numpy as jnp
 
 from sbnc.noise import noise_std
-from sbnc.planners.base import Planner, PlannerState, evaluate_candidates, record
+from sbnc.planners.base import Planner, PlannerState, Proposal
 
 
 @dataclass(frozen=True)
@@ -20,9 +20,10 @@ class PredictiveSampling(Planner):
 
     name = "ps"
 
-    def step(self, state: PlannerState) -> PlannerState:
-        key, sub = jax.random.split(state.key)
-        std = noise_std(state.noise_level, 0.0, state.task.num_knots)[:, None]
-        candidates, costs = evaluate_candidates(state, std, sub, self.num_samples)
+    def sampling_std(self, state: PlannerState) -> jax.Array:
+        return noise_std(state.noise_level, 0.0, state.task.num_knots)[:, None]
+
+    def update(self, state: PlannerState, proposal: Proposal, candidates: jax.Array,
+               costs: jax.Array) -> tuple[jax.Array, None]:
         # The iterate is candidate 0, so an all-worse (or all non-finite) draw keeps it.
-        return record(state, candidates[jnp.argmin(costs)], candidates, costs, key)
+        return candidates[jnp.argmin(costs)], None

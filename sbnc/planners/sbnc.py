@@ -2,15 +2,16 @@
 
 The search MDP's state is z = [x, theta, psi] (plus the PRNG key its next SBPC steps
 draw from); an action a = (a1, a2) scales the noise parameters and triggers one SBPC
-step of eq. (2)-(3) with the noise Sigma(theta, psi) of eq. (5). The search is the
-array tree of :mod:`sbnc.tree`, held in ``PlannerState.extra``, and every call of
-:meth:`SBNC.step` spends exactly one SBPC step (an expansion or one rollout step), so
-SBNC runs under the same ``plan``/``mpc`` loops and budget accounting as the baselines.
+step of eq. (2)-(3) with the noise Sigma(theta, psi) of eq. (5). The search is
+:mod:`sbnc.search` over the array tree of :mod:`sbnc.tree`, held in ``PlannerState.aux``;
+SBNC fills the shared step template's ``propose`` (select a node and an action) and
+``update`` (the MPPI mean, then expand or roll on), so every step spends exactly one
+SBPC step and SBNC runs under the same ``plan``/``mpc`` loops and budget accounting as
+the baselines.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import itertools
 import math
 from dataclasses import dataclass
@@ -19,9 +20,10 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from sbnc import search as search_lib
 from sbnc import tree as tree_lib
 from sbnc.noise import noise_std
-from sbnc.planners.base import Planner, PlannerState, record, sbpc_update
+from sbnc.planners.base import Planner, PlannerState, Proposal, mppi_mean
 
 Array = jax.Array
 
@@ -32,7 +34,7 @@ DEFAULT_ACTIONS = tuple(itertools.product(ACTION_LEVELS, ACTION_LEVELS))
 KEEP_FIRST_ACTIONS = ((1.0, 1.0), *(a for a in DEFAULT_ACTIONS if a != (1.0, 1.0)))
 """A with the action that keeps (theta, psi) first: with ``first_play`` set, the first
 untried action of a node is then "keep the noise", so a deep path is an SBPC chain that
-branches where keeping stops paying (docs/results.md)."""
+branches where keeping stops paying."""
 ACTION_ORDERINGS = ("immediate", "literal")
 
 
@@ -52,22 +54,22 @@ class NodeData(NamedTuple):
     key: Array
 
 
-class SearchState(NamedTuple):
-    """SBNC's ``PlannerState.extra``: the tree and the progress of a rollout.
+SearchState = search_lib.SearchState
+"""SBNC's ``PlannerState.aux``: the tree (payload :class:`NodeData`) and rollout progress."""
+
+
+class Selection(NamedTuple):
+    """What SBNC's ``propose`` hands to its ``update``.
 
     Attributes:
-        tree: the search tree (payload :class:`NodeData`).
-        phase: 0 when the next step expands; i in 1..d when it is rollout step i.
-        leaf: the node whose rollout is in progress (``UNSET`` if none).
-        carry: the rollout's current search state.
-        value: the lowest cost seen since ``leaf`` was expanded (its pending value).
+        visit: where the transition starts (:class:`sbnc.search.Visit`).
+        theta: the child's theta (the action applied, clipped).
+        psi: the child's psi.
     """
 
-    tree: tree_lib.Tree
-    phase: Array
-    leaf: Array
-    carry: NodeData
-    value: Array
+    visit: search_lib.Visit
+    theta: Array
+    psi: Array
 
 
 def _child_keys(key: Array, index: Array, num_actions: int) -> tuple[Array, Array]:
@@ -122,17 +124,19 @@ class SBNC(Planner):
             c sqrt(N) of its parent's N visits its bonus c sqrt(N)/n exceeds the whole
             [0, 1] value range, however bad it is: with |A| = 9 and 100 steps, c = 1
             keeps the tree about three levels deep (three SBPC steps on any path), while
-            c = 0.01 follows the best path 5-7 levels deep (tests/test_sbnc.py).
+            c = 0.01 follows the best path 5-7 levels deep.
         first_play: None for Alg. 1's rule (every action of a node before any revisit);
             r >= 0 scores an untried action value(parent) - r plus the exploration bonus
-            of a once-visited child ("first-play urgency"; docs/results.md, Issue 5).
+            of a once-visited child ("first-play urgency", :func:`sbnc.tree.first_play_ucb`).
+        max_depth: the deepest a node may lie (None: no limit; see :func:`sbnc.tree.select`).
         rollout_depth: d, rollout steps after each expansion (0: none).
         rollout_action: the (a1, a2) every rollout step applies.
         theta_range: closed interval theta is clipped to (0 < low <= high < inf).
         psi_range: closed interval psi is clipped to (0 <= low <= high < inf).
         action_ordering: ``"immediate"`` or ``"literal"`` (see above).
-        budget: SBPC steps the tree has room for (capacity ``budget + 1`` nodes);
-            ``plan`` (through :meth:`with_budget`) resizes it to the iterations asked for.
+
+    The tree has room for the run's budget (``PlannerState.budget + 1`` nodes), so a
+    step within the budget always adds a node.
     """
 
     psi0: float = 1.0
@@ -140,12 +144,12 @@ class SBNC(Planner):
     temperature: float = 0.1
     ucb_c: float = 1.0
     first_play: float | None = None
+    max_depth: int | None = None
     rollout_depth: int = 0
     rollout_action: tuple[float, float] = (1.0, 1.0)
     theta_range: tuple[float, float] = (1e-6, 1e3)
     psi_range: tuple[float, float] = (0.0, 1e3)
     action_ordering: str = "immediate"
-    budget: int = 100
 
     name = "sbnc"
 
@@ -177,19 +181,20 @@ class SBNC(Planner):
                              f"{self.first_play}")
         if not (isinstance(self.rollout_depth, int) and self.rollout_depth >= 0):
             raise ValueError(f"rollout_depth must be an integer >= 0, got {self.rollout_depth}")
-        if not (isinstance(self.budget, int) and self.budget >= 1):
-            raise ValueError(f"budget must be an integer >= 1, got {self.budget}")
+        if self.max_depth is not None and not (isinstance(self.max_depth, int)
+                                               and self.max_depth >= 1):
+            raise ValueError(f"max_depth must be None or an integer >= 1, got {self.max_depth}")
         if self.action_ordering not in ACTION_ORDERINGS:
             raise ValueError(f"action_ordering must be one of {ACTION_ORDERINGS}, got "
                              f"{self.action_ordering!r}")
 
-    def with_budget(self, iterations: int) -> SBNC:
-        """This planner with a tree sized for ``iterations`` SBPC steps."""
-        if iterations == self.budget:
-            return self
-        return dataclasses.replace(self, budget=iterations)
+    def scorer(self) -> tree_lib.Scorer:
+        """The selection rule: Alg. 1's UCB, or UCB with first-play urgency."""
+        if self.first_play is None:
+            return tree_lib.ucb(self.ucb_c)
+        return tree_lib.first_play_ucb(self.ucb_c, self.first_play)
 
-    def init_extra(self, state: PlannerState) -> SearchState:
+    def init_aux(self, state: PlannerState) -> SearchState:
         root = NodeData(
             x=state.x,
             # theta0 is the state's (possibly traced) noise level, e.g. a Table I sweep.
@@ -197,80 +202,45 @@ class SBNC(Planner):
             psi=jnp.asarray(self.psi0, jnp.float32),
             key=state.key,
         )
-        return SearchState(
-            tree=tree_lib.init(self.budget + 1, len(self.actions), root),
-            phase=jnp.zeros((), jnp.int32),
-            leaf=jnp.asarray(tree_lib.UNSET, jnp.int32),
-            carry=root,
-            value=jnp.full((), jnp.inf, jnp.float32),
-        )
+        return search_lib.init(state.budget + 1, len(self.actions), root)
 
-    def transition(self, state: PlannerState, z: NodeData, scale: Array, key: Array,
-                   noise_key: Array) -> tuple[NodeData, Array, Array]:
-        """F(z, a): scale (theta, psi) by ``scale`` = (a1, a2) and run one SBPC step.
+    def propose(self, state: PlannerState) -> Proposal:
+        """F(z, a)'s sampling: select (z, a), scale (theta, psi) by a, draw around x(z).
 
-        Args:
-            state: the planner state (task, backend, s0 and params are used).
-            z: the search state the step starts from.
-            scale: (2,) the action's scale factors.
-            key: the key the resulting state stores.
-            noise_key: the key of this step's perturbations.
-
-        Returns:
-            ``(z_next, candidates, costs)``, the last two as in ``evaluate_candidates``.
+        The action's (a1, a2) scale theta and psi (clipped to their ranges); the step
+        samples with Sigma(theta', psi') (``"immediate"``) or with the parent's
+        (theta, psi) (``"literal"``). A rollout step continues from the rollout's state
+        with ``rollout_action``.
         """
+        visit = search_lib.next_visit(state.aux, self.scorer(), self.rollout_depth,
+                                      self.max_depth)
+        z = visit.data
+        key, noise_key = _child_keys(z.key, visit.action, len(self.actions))
+        scale = jnp.asarray(self.actions, jnp.float32)[visit.action]
+        if self.rollout_depth > 0:
+            rollout_key, rollout_noise = _child_keys(z.key, 0, 1)
+            key = jnp.where(visit.rolling, rollout_key, key)
+            noise_key = jnp.where(visit.rolling, rollout_noise, noise_key)
+            scale = jnp.where(visit.rolling, jnp.asarray(self.rollout_action, jnp.float32),
+                              scale)
         theta = jnp.clip(z.theta * scale[0], *self.theta_range)
         psi = jnp.clip(z.psi * scale[1], *self.psi_range)
         step_theta, step_psi = (theta, psi) if self.action_ordering == "immediate" else (
             z.theta, z.psi)
         std = noise_std(step_theta, step_psi, state.task.num_knots)[:, None]
-        x, candidates, costs = sbpc_update(
-            dataclasses.replace(state, x=z.x), std, noise_key, self.num_samples, self.temperature
-        )
-        return NodeData(x, theta, psi, key), candidates, costs
+        return Proposal(z.x, std, noise_key, key, Selection(visit, theta, psi))
 
-    def step(self, state: PlannerState) -> PlannerState:
-        """One SBPC step of the search: an expansion, or one rollout step if one is due.
+    def update(self, state: PlannerState, proposal: Proposal, candidates: Array,
+               costs: Array) -> tuple[Array, SearchState]:
+        """The MPPI mean from x(z), then the search records the new node or rollout step.
 
         Beyond the tree's capacity a step still evaluates the selected transition (and
         so still counts and can improve Save Best) but adds no node and backs nothing
-        up; ``plan`` sizes the tree so this never happens there.
+        up; ``init`` sizes the tree to the budget so this never happens within it.
         """
-        search = state.extra
-        tree = search.tree
-        num_actions = len(self.actions)
-        node, action = tree_lib.select(tree, self.ucb_c, self.first_play)
-        z = jax.tree.map(lambda leaf: leaf[node], tree.data)
-        key, noise_key = _child_keys(z.key, action, num_actions)
-        scale = jnp.asarray(self.actions, jnp.float32)[action]
-        if self.rollout_depth > 0:
-            rolling = search.phase > 0
-            z = jax.tree.map(lambda a, b: jnp.where(rolling, a, b), search.carry, z)
-            rollout_key, rollout_noise = _child_keys(search.carry.key, 0, 1)
-            key = jnp.where(rolling, rollout_key, key)
-            noise_key = jnp.where(rolling, rollout_noise, noise_key)
-            scale = jnp.where(rolling, jnp.asarray(self.rollout_action, jnp.float32), scale)
-        z_next, candidates, costs = self.transition(state, z, scale, key, noise_key)
-        cost = jnp.min(costs)
-
-        def expansion() -> SearchState:
-            new = tree_lib.lower_cost(tree, tree_lib.ROOT,
-                                      jnp.where(node == tree_lib.ROOT, costs[0], jnp.inf))
-            new, child = tree_lib.expand(new, node, action, z_next, cost)
-            if self.rollout_depth == 0:
-                return search._replace(tree=tree_lib.backup(new, child, cost))
-            return SearchState(new, jnp.ones((), jnp.int32), child, z_next, cost)
-
-        def rollout_step() -> SearchState:
-            value = jnp.minimum(search.value, cost)
-            done = search.phase >= self.rollout_depth
-            new = jax.lax.cond(done, lambda: tree_lib.backup(tree, search.leaf, value),
-                               lambda: tree)
-            phase = jnp.where(done, 0, search.phase + 1).astype(jnp.int32)
-            return SearchState(new, phase, search.leaf, z_next, value)
-
-        if self.rollout_depth == 0:
-            extra = expansion()
-        else:
-            extra = jax.lax.cond(search.phase > 0, rollout_step, expansion)
-        return record(state, z_next.x, candidates, costs, z_next.key, extra=extra)
+        selection = proposal.context
+        z_next = NodeData(mppi_mean(proposal, candidates, costs, self.temperature),
+                          selection.theta, selection.psi, proposal.next_key)
+        search = search_lib.record_visit(state.aux, selection.visit, z_next, jnp.min(costs),
+                                         costs[0], self.rollout_depth)
+        return z_next.x, search

@@ -1,108 +1,28 @@
-"""The ``sbnc`` command line: ``sbnc plan`` and the experiment subcommands."""
+"""``sbnc plan``: one plan (or an MPC episode) with one planner, optionally from a prior."""
 
 from __future__ import annotations
 
 import argparse
 import contextlib
-import dataclasses
 import io
-import json
-import math
 import sys
 import time
-from collections.abc import Sequence
-from pathlib import Path
 from typing import Any
 
 # MJX prints a notice when its optional Warp backend is missing; it is not ours to show.
 with contextlib.redirect_stdout(io.StringIO()):
     import mujoco.mjx  # noqa: F401
 
+from sbnc.argtypes import non_negative_float, positive_float, positive_int
 from sbnc.backends import BACKEND_NAMES
+from sbnc.io import write_json
 from sbnc.planners import PLANNER_NAMES
 from sbnc.provenance import device_description
 from sbnc.tasks import TASK_NAMES
 
 
-class OneLineErrorParser(argparse.ArgumentParser):
-    """An ArgumentParser whose errors are one line on stderr (exit code 2), no usage dump."""
-
-    def error(self, message: str):
-        self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
-
-
-def _finite_float(text: str, minimum: float, strict: bool) -> float:
-    """A finite float above ``minimum`` (or at it unless ``strict``); NaN and inf fail."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not (math.isfinite(value) and (value > minimum or (not strict and value == minimum))):
-        bound = f"{'>' if strict else '>='} {minimum:g}"
-        raise argparse.ArgumentTypeError(f"must be a finite number {bound}, got {text}")
-    return value
-
-
-def positive_float(text: str) -> float:
-    """argparse type: a finite float > 0 (rejects NaN and inf)."""
-    return _finite_float(text, 0.0, strict=True)
-
-
-def non_negative_float(text: str) -> float:
-    """argparse type: a finite float >= 0 (rejects NaN and inf)."""
-    return _finite_float(text, 0.0, strict=False)
-
-
-def positive_int(text: str) -> int:
-    """argparse type: an integer >= 1."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be an integer >= 1, got {text}")
-    return value
-
-
-def with_flags(config: Any, args: argparse.Namespace, fields: tuple[str, ...]) -> Any:
-    """A frozen dataclass ``config`` with each of ``fields`` set from ``args`` where given.
-
-    A flag left at None keeps the preset's (or the class default's) value.
-    """
-    changes = {f: getattr(args, f) for f in fields if getattr(args, f) is not None}
-    return dataclasses.replace(config, **changes)
-
-
-def configure_jax() -> None:
-    """Process-wide JAX settings for command-line runs (never done at import).
-
-    On an accelerator a persistent compilation cache lets a second run of the same
-    command skip the XLA compile (tens of seconds for the contact-rich MJX models). On
-    the CPU it stays off: XLA:CPU logs machine-feature errors on every cache hit, and
-    the C rollout backend compiles little.
-    """
-    import jax
-
-    if jax.default_backend() == "cpu":
-        return
-    cache = Path.home() / ".cache" / "sbnc" / "jax"
-    jax.config.update("jax_compilation_cache_dir", str(cache))
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
-
-
-def write_json(path: str | Path, payload: dict[str, Any]) -> None:
-    """Write ``payload`` as indented JSON, creating parent folders."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(payload, indent=2) + "\n")
-
-
-# ---------------------------------------------------------------------------
-# sbnc plan
-# ---------------------------------------------------------------------------
-
-
 def add_plan_parser(sub: argparse._SubParsersAction) -> None:
+    """Register ``sbnc plan``."""
     p = sub.add_parser(
         "plan",
         help="plan from one initial state with one planner",
@@ -137,9 +57,9 @@ def add_plan_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run_plan(args: argparse.Namespace) -> int:
+    """Run ``sbnc plan`` from parsed arguments."""
     import jax
     import numpy as np
-    from tqdm.auto import trange
 
     from sbnc.backends import get_backend
     from sbnc.planners import make_planner
@@ -161,7 +81,7 @@ def run_plan(args: argparse.Namespace) -> int:
         from sbnc.planners.sbnc import KEEP_FIRST_ACTIONS
 
         overrides.update(first_play=args.first_play, actions=KEEP_FIRST_ACTIONS)
-    planner = make_planner(args.planner, args.task, **overrides).with_budget(args.iterations)
+    planner = make_planner(args.planner, args.task, **overrides)
     key = jax.random.PRNGKey(args.seed)
     x0 = None
     if args.prior:
@@ -179,10 +99,10 @@ def run_plan(args: argparse.Namespace) -> int:
         "config": planner.config_dict(),
         "device": device_description(),
     }
-    payload["backend"] = planner.init(task, backend=backend).backend.name
+    payload["backend"] = (backend or get_backend()).name
     start = time.perf_counter()
     if args.mode == "mpc":
-        result = planner.mpc(task, key=key, steps=args.mpc_steps, iterations=args.iterations,
+        result = planner.mpc(task, key, steps=args.mpc_steps, iterations=args.iterations,
                              x0=x0, backend=backend, progress=True)
         payload.update(
             dynamics_evaluations=int(result.dynamics_evaluations),
@@ -194,14 +114,11 @@ def run_plan(args: argparse.Namespace) -> int:
         history = np.asarray(result.plan_costs)
         xlabel = "control step"
     else:
-        # The same computation as Planner.plan for one state (key split the same way),
-        # stepped from Python so the bar can follow each iteration.
-        state = planner.init(task, x0, jax.random.split(key, 1)[0], backend=backend)
-        step = jax.jit(planner.step)
-        history = np.empty(args.iterations)
-        for i in trange(args.iterations, desc=f"{args.planner} on {args.task}"):
-            state = step(state)
-            history[i] = float(state.best_cost)
+        result = planner.plan(task, key=key, iterations=args.iterations,
+                              x0_batch=None if x0 is None else x0[None], backend=backend,
+                              progress=f"{args.planner} on {args.task}")
+        state = jax.tree.map(lambda a: a[0], result.final)
+        history = np.asarray(result.cost_history[0])
         payload.update(
             dynamics_evaluations=int(state.evaluations),
             cost_history=history.tolist(),
@@ -231,45 +148,3 @@ def run_plan(args: argparse.Namespace) -> int:
                          title=f"{args.task}: {args.planner}")
         print(f"wrote {args.plot}")
     return 0
-
-
-# ---------------------------------------------------------------------------
-# Entry point
-# ---------------------------------------------------------------------------
-
-
-def build_parser() -> argparse.ArgumentParser:
-    """The ``sbnc`` parser with every subcommand."""
-    from learning.cli import add_selfplay_parser
-    from sbnc.experiments.table1 import add_table1_parser
-    from sim2real.evaluate import add_sim2real_parser
-
-    parser = OneLineErrorParser(
-        prog="sbnc",
-        description="Sampling-based predictive control with search-based noise control.",
-    )
-    sub = parser.add_subparsers(
-        dest="command", required=True, metavar="COMMAND", parser_class=OneLineErrorParser
-    )
-    add_plan_parser(sub)
-    add_table1_parser(sub)
-    add_selfplay_parser(sub)
-    add_sim2real_parser(sub)
-    return parser
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    """Run the ``sbnc`` command; returns the exit code (2 for bad input)."""
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    configure_jax()
-    try:
-        return args.func(args)
-    except ValueError as err:
-        # Bad input found past argparse (e.g. a checkpoint for another task): one line.
-        print(f"sbnc {args.command}: error: {err}", file=sys.stderr)
-        return 2
-
-
-if __name__ == "__main__":
-    sys.exit(main())
