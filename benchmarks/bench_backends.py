@@ -8,7 +8,7 @@ the process ran on several cores at once. Vmapped MJX rollouts of the contact-ri
 deadlock XLA's CPU runtime, so that pair is not run on a CPU (a row says so). The SBNC
 planner is timed when ``sbnc.planners.sbnc`` imports, and skipped otherwise.
 
-Targets (issue 4): on a CPU the C backend is >= 2.5x faster than MJX on the crane, and the
+Targets: on a CPU the C backend is >= 2.5x faster than MJX on the crane, and the
 cube's first plan, compilation included, takes under 30 s.
 
 Example:

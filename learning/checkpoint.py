@@ -20,20 +20,19 @@ over the target, so a reader sees either the previous complete file or the new o
 
 from __future__ import annotations
 
-import contextlib
 import io
-import os
-import uuid
-from collections.abc import Callable
 from pathlib import Path
-from typing import IO, Any
+from typing import TYPE_CHECKING, Any
 
 import torch
 
 import sbnc
-from learning.prior import Prior, PriorNet
+from learning.prior import Prior, PriorNet, check_fits
 from sbnc.io import write_atomic
 from sbnc.provenance import git_commit
+
+if TYPE_CHECKING:
+    from sbnc.tasks import Task
 
 FORMAT = "sbnc-prior-checkpoint"
 FORMAT_VERSION = 1
@@ -76,8 +75,8 @@ def make_checkpoint(
         "nu": net.nu,
         "hidden": list(net.hidden),
         # Tensors are stored on the CPU so that a GPU run's checkpoint loads anywhere.
-        "model": {k: v.detach().cpu() for k, v in net.state_dict().items()},
-        "optimizer": None if optimizer is None else _to_cpu(optimizer.state_dict()),
+        "model": to_cpu(net.state_dict()),
+        "optimizer": None if optimizer is None else to_cpu(optimizer.state_dict()),
         "config": config or {},
         "sbnc_version": sbnc.__version__,
         "git_commit": git_commit(),
@@ -87,18 +86,26 @@ def make_checkpoint(
     }
 
 
-def _to_cpu(tree: Any) -> Any:
+def to_cpu(tree: Any) -> Any:
+    """A (nested) state dict with every tensor copied to the CPU.
+
+    The tensors are copies even when they already are on the CPU, so the result is a
+    snapshot that later training steps do not change.
+
+    Args:
+        tree: tensors in nested dicts, lists and tuples (other leaves are kept as they are).
+    """
     if isinstance(tree, torch.Tensor):
-        return tree.detach().cpu()
+        return tree.detach().cpu().clone()
     if isinstance(tree, dict):
-        return {k: _to_cpu(v) for k, v in tree.items()}
+        return {k: to_cpu(v) for k, v in tree.items()}
     if isinstance(tree, list | tuple):
-        return type(tree)(_to_cpu(v) for v in tree)
+        return type(tree)(to_cpu(v) for v in tree)
     return tree
 
 
 def save_checkpoint(path: str | Path, checkpoint: dict[str, Any]) -> None:
-    """Write a checkpoint dictionary atomically (see :func:`write_atomic`)."""
+    """Write a checkpoint dictionary atomically (see :func:`sbnc.io.write_atomic`)."""
     buffer = io.BytesIO()
     torch.save(checkpoint, buffer)
     write_atomic(path, lambda f: f.write(buffer.getbuffer()))
@@ -134,28 +141,19 @@ def read_checkpoint(path: str | Path) -> dict[str, Any]:
     return checkpoint
 
 
-def check_compatible(checkpoint: dict[str, Any], path: str | Path, task: Any) -> None:
+def check_compatible(checkpoint: dict[str, Any], path: str | Path, task: Task) -> None:
     """Raise :class:`CheckpointMismatchError` unless ``checkpoint`` fits ``task``.
+
+    The check of :meth:`Prior.check_task <learning.prior.Prior.check_task>`
+    (:func:`~learning.prior.check_fits`), made before the weights are loaded.
 
     Args:
         checkpoint: a dictionary from :func:`read_checkpoint`.
         path: its file, for the message.
-        task: the :class:`~sbnc.tasks.Task` whose name, state size, K and m must match.
+        task: the task whose name, state size, K and m must match.
     """
-    if checkpoint["task"] != task.name:
-        raise CheckpointMismatchError(
-            f"{path} is a checkpoint for task {checkpoint['task']!r}, not {task.name!r}"
-        )
-    problems = [
-        f"{field} {checkpoint[field]} (checkpoint) vs {want} (task)"
-        for field, want in (("state_dim", task.state_dim), ("num_knots", task.num_knots),
-                            ("nu", task.nu))
-        if checkpoint[field] != want
-    ]
-    if problems:
-        raise CheckpointMismatchError(
-            f"{path} does not match task {task.name!r}: {'; '.join(problems)}"
-        )
+    check_fits(task, checkpoint["task"], checkpoint["state_dim"], checkpoint["num_knots"],
+               checkpoint["nu"], source=f"checkpoint {path}", error=CheckpointMismatchError)
 
 
 def prior_from_checkpoint(
@@ -176,13 +174,15 @@ def prior_from_checkpoint(
     return Prior(checkpoint["task"], net, device)
 
 
-def load_prior(path: str | Path, task: Any = None, device: torch.device | str = "cpu") -> Prior:
+def load_prior(
+    path: str | Path, task: Task | None = None, device: torch.device | str = "cpu"
+) -> Prior:
     """Load pi_LM from a checkpoint (any iteration's file, ``latest.pt`` or ``best.pt``).
 
     Args:
         path: the checkpoint file.
-        task: if given, a :class:`~sbnc.tasks.Task` the prior must fit (name, state
-            size, K, m); the error names what differs.
+        task: if given, the task the prior must fit (name, state size, K, m); the error
+            names what differs.
         device: torch device to run the prior on.
 
     Raises:

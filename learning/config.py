@@ -94,15 +94,15 @@ class SelfPlayConfig:
 
 
 PRESETS: dict[str, SelfPlayConfig] = {
-    # Two CPU cores, well under 10 minutes end to end on the crane (about 4 minutes measured
-    # with MJX on the project's 2-core machine): few samples, iterations and states.
+    # Two CPU cores, well under 10 minutes end to end on the crane: few samples, iterations
+    # and states.
     "quick": SelfPlayConfig(
         num_samples=16, planner_iterations=20, learning_iterations=4, states_per_iteration=128,
         batch_size=32, eval_states=32, hidden=(64, 64), max_epochs=300, train_batch_size=32,
         patience=30,
     ),
-    # One GPU: 455 s on an H100 (docs/results.md): 100 SBNC steps of
-    # N = 64 per state, 1024 states per learning iteration (aggregated), N_l = 5.
+    # One GPU, minutes end to end (docs/results.md): 100 SBNC steps of N = 64 per state,
+    # 1024 states per learning iteration (aggregated), N_l = 5.
     "paper": SelfPlayConfig(
         num_samples=64, planner_iterations=100, learning_iterations=5,
         states_per_iteration=1024, batch_size=1024, eval_states=256, hidden=(256, 256),

@@ -20,8 +20,9 @@ import jax.numpy as jnp
 import numpy as np
 from tqdm.auto import tqdm
 
-from sbnc.io import write_atomic
 from learning.prior import Prior, warm_start
+from sbnc.backends import Backend
+from sbnc.io import write_atomic
 from sbnc.planners import Planner
 from sbnc.tasks import SimState, Task
 
@@ -48,7 +49,7 @@ def plan_states(
     key: jax.Array,
     iterations: int,
     batch_size: int,
-    backend: Any = None,
+    backend: Backend | None = None,
     desc: str | None = None,
     devices: Sequence[jax.Device] | None = None,
 ) -> Plans:

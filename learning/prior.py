@@ -19,9 +19,8 @@ the same way.
 
 from __future__ import annotations
 
-import contextlib
 import itertools
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
 import jax
@@ -127,24 +126,42 @@ def state_statistics(states: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return mean.astype(np.float32), std.astype(np.float32)
 
 
-@contextlib.contextmanager
-def single_cpu_thread(device: torch.device) -> Iterator[None]:
-    """Run torch's CPU kernels on one thread inside the block (restored afterwards).
+def check_fits(
+    task: Task,
+    prior_task: str,
+    state_dim: int,
+    num_knots: int,
+    nu: int,
+    source: str = "prior",
+    error: type[ValueError] = ValueError,
+) -> None:
+    """Raise ``error`` unless a prior trained for ``prior_task`` with these sizes fits ``task``.
 
-    The prior's matrices are small, so extra threads buy nothing, and on a busy CPU
-    they wait on each other at every kernel: a crane-sized regression ran 130x slower
-    with two threads than with one on a loaded 2-core machine. One thread also fixes
-    the summation order, so results do not depend on the machine's core count.
+    The one compatibility check of priors, used both for a built :class:`Prior` and for a
+    checkpoint before its weights are loaded.
+
+    Args:
+        task: the task the prior is to be used with.
+        prior_task: the name of the task the prior was trained for.
+        state_dim: the length of the state vector it reads.
+        num_knots: K of the plans it returns.
+        nu: m of the plans it returns.
+        source: names the prior in the message (e.g. ``"checkpoint runs/x/best.pt"``).
+        error: the ValueError subclass to raise.
+
+    Raises:
+        ValueError: (``error``) naming the task, or every size, that differs.
     """
-    if device.type != "cpu":
-        yield
-        return
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
-        yield
-    finally:
-        torch.set_num_threads(previous)
+    if prior_task != task.name:
+        raise error(f"{source} is for task {prior_task!r}, not {task.name!r}")
+    problems = [
+        f"{field} {have} (prior) vs {want} (task)"
+        for field, have, want in (("state_dim", state_dim, task.state_dim),
+                                  ("num_knots", num_knots, task.num_knots), ("nu", nu, task.nu))
+        if have != want
+    ]
+    if problems:
+        raise error(f"{source} does not fit task {task.name!r}: {'; '.join(problems)}")
 
 
 def _shares_memory_space(array: jax.Array, device: torch.device) -> bool:
@@ -243,14 +260,8 @@ class Prior:
         return self.net.nu
 
     def check_task(self, task: Task) -> None:
-        """Raise ValueError unless this prior fits ``task`` (name, state and plan sizes)."""
-        want = (task.name, task.state_dim, task.num_knots, task.nu)
-        have = (self.task_name, self.state_dim, self.num_knots, self.nu)
-        if want != have:
-            raise ValueError(
-                f"prior is for task {have[0]!r} (state_dim={have[1]}, K={have[2]}, m={have[3]}), "
-                f"not {want[0]!r} (state_dim={want[1]}, K={want[2]}, m={want[3]})"
-            )
+        """Raise ValueError unless this prior fits ``task`` (see :func:`check_fits`)."""
+        check_fits(task, self.task_name, self.state_dim, self.num_knots, self.nu)
 
     def __call__(self, states: jax.Array) -> jax.Array:
         """Plans for a batch of state vectors.
@@ -266,7 +277,7 @@ class Prior:
             raise ValueError(
                 f"prior expects state vectors of shape (B, {self.state_dim}), got {states.shape}"
             )
-        with torch.inference_mode(), single_cpu_thread(self.device):
+        with torch.inference_mode():
             plans = self.net(to_torch(states, self.device))
         return to_jax(plans, states)
 

@@ -6,8 +6,11 @@ distance of eq. (13) measured in units of each control's half-range and averaged
 samples, knots and controls. Training uses Adam on shuffled minibatches and stops early when the
 validation loss has not improved for ``patience`` epochs; the weights of the best
 validation epoch are kept. Every random choice (minibatch order) comes from the
-``torch.Generator`` it is given and CPU kernels run on one thread, so equal seeds give
-bit-identical weights.
+``torch.Generator`` it is given, so equal seeds give bit-identical weights under the same
+torch thread count. The thread count is the caller's to set (``torch.set_num_threads``):
+it fixes the CPU kernels' summation order, so pin it (the command line uses one thread,
+which is also the fastest for these small matrices on a busy CPU) for weights that do not
+depend on the machine's core count.
 
 With ``world_size > 1`` the same loop runs data-parallel (PyTorch DDP) in spawned worker
 processes, one per GPU (NCCL) or, for tests, per CPU process (gloo). Every rank draws the
@@ -21,11 +24,10 @@ reassociation (sums split across ranks), and the result comes back into ``net``,
 from __future__ import annotations
 
 import copy
-import os
 import tempfile
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import NamedTuple
 
 import numpy as np
 import torch
@@ -35,7 +37,8 @@ from torch import nn
 from torch.nn.parallel import DistributedDataParallel
 from tqdm.auto import tqdm
 
-from learning.prior import PriorNet, single_cpu_thread
+from learning.checkpoint import to_cpu
+from learning.prior import PriorNet
 
 
 class FitResult(NamedTuple):
@@ -123,9 +126,7 @@ def fit(
     if world_size > 1:
         return _fit_spawned(net, optimizer, train, val, generator, options, on_epoch,
                             world_size, backend)
-    device = next(net.parameters()).device
-    with single_cpu_thread(device):
-        return _train(net, optimizer, train, val, generator, options, on_epoch, None)
+    return _train(net, optimizer, train, val, generator, options, on_epoch, None)
 
 
 class _Options(NamedTuple):
@@ -260,7 +261,7 @@ def _fit_spawned(
         "net": copy.deepcopy(net).cpu(),
         "optimizer_class": type(optimizer),
         "optimizer_defaults": optimizer.defaults,
-        "optimizer_state": _to_cpu(optimizer.state_dict()),
+        "optimizer_state": to_cpu(optimizer.state_dict()),
         "generator_state": generator.get_state(),
         "train": tuple(np.asarray(a) for a in train),
         "val": tuple(np.asarray(a) for a in val),
@@ -282,14 +283,20 @@ def _fit_spawned(
 
 
 def _worker(rank: int, world_size: int, backend: str, folder: str) -> None:
-    """One DDP rank: train the job's network on its share, rank 0 saves the outcome."""
-    # A rule of the project's GPU hosts: NCCL's NVLink SHARP (NVLS) path stays off.
-    os.environ["NCCL_NVLS_ENABLE"] = "0"
+    """One DDP rank: train the job's network on its share, rank 0 saves the outcome.
+
+    The worker is a process of its own, spawned for this one job: it inherits the parent's
+    environment (NCCL settings such as ``NCCL_NVLS_ENABLE`` are the caller's to set there)
+    and sets up its own device and threads.
+    """
     if backend == "nccl":
         device = torch.device("cuda", rank)
         torch.cuda.set_device(device)
     else:
         device = torch.device("cpu")
+        # CPU ranks share the host's cores: one thread each keeps them from oversubscribing
+        # it (this process's own setting, not the caller's).
+        torch.set_num_threads(1)
     # A file rendezvous in the job's private folder needs no free port.
     dist.init_process_group(backend, init_method=f"file://{Path(folder) / 'rendezvous'}",
                             rank=rank, world_size=world_size)
@@ -303,28 +310,15 @@ def _worker(rank: int, world_size: int, backend: str, folder: str) -> None:
         loss = DistributedDataParallel(_SquaredError(net),
                                        device_ids=[rank] if device.type == "cuda" else None)
         epochs: list[tuple[int, float, float]] = []
-        with single_cpu_thread(device):
-            options = _Options(*job["options"])
-            if rank != 0:
-                options = options._replace(desc=None)
-            result = _train(net, optimizer, job["train"], job["val"], generator, options,
-                            lambda *losses: epochs.append(losses),
-                            _Replica(rank, world_size, loss))
+        options = _Options(*job["options"])
+        if rank != 0:
+            options = options._replace(desc=None)
+        result = _train(net, optimizer, job["train"], job["val"], generator, options,
+                        lambda *losses: epochs.append(losses), _Replica(rank, world_size, loss))
         if rank == 0:
-            torch.save({"net": _to_cpu(net.state_dict()),
-                        "optimizer": _to_cpu(optimizer.state_dict()),
+            torch.save({"net": to_cpu(net.state_dict()),
+                        "optimizer": to_cpu(optimizer.state_dict()),
                         "generator": generator.get_state(), "epochs": epochs, "result": result},
                        Path(folder) / "outcome.pt")
     finally:
         dist.destroy_process_group()
-
-
-def _to_cpu(tree: Any) -> Any:
-    """A (nested) state dict with every tensor copied to the CPU."""
-    if isinstance(tree, torch.Tensor):
-        return tree.detach().cpu().clone()
-    if isinstance(tree, dict):
-        return {k: _to_cpu(v) for k, v in tree.items()}
-    if isinstance(tree, list | tuple):
-        return type(tree)(_to_cpu(v) for v in tree)
-    return tree

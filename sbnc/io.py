@@ -7,6 +7,8 @@ every JSON file passes a strict parser: non-finite numbers are written as ``null
 from __future__ import annotations
 
 import contextlib
+import csv
+import io
 import json
 import math
 import os
@@ -80,3 +82,12 @@ def write_json(path: str | Path, payload: Any) -> None:
     Non-finite numbers are written as ``null`` (bare ``NaN``/``Infinity`` are not JSON).
     """
     write_text(path, dumps_json(payload))
+
+
+def write_csv(path: str | Path, rows: list[dict[str, Any]], fieldnames: list[str]) -> None:
+    """Write ``rows`` (dicts keyed by ``fieldnames``) as CSV with a header, atomically."""
+    buffer = io.StringIO(newline="")
+    writer = csv.DictWriter(buffer, fieldnames=fieldnames)
+    writer.writeheader()
+    writer.writerows(rows)
+    write_text(path, buffer.getvalue())

@@ -7,6 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
+from sbnc.io import write_atomic
+
 
 def plot_cost_curves(
     curves: Mapping[str, np.ndarray],
@@ -21,7 +23,7 @@ def plot_cost_curves(
 
     Args:
         curves: name -> array (runs, T) of costs after each iteration (or (T,)).
-        path: the PNG to write (parent folders are created).
+        path: the PNG to write, atomically (parent folders are created).
         xlabel: x-axis label.
         ylabel: y-axis label.
         title: optional figure title.
@@ -29,12 +31,12 @@ def plot_cost_curves(
             the mean (1.96 standard errors), "none" for lines only.
         log_y: logarithmic y axis.
     """
-    import matplotlib
+    # The object-oriented API draws without pyplot, so no global backend is chosen and no
+    # figure is registered with a GUI manager.
+    from matplotlib.figure import Figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(6.4, 4.0), dpi=120)
+    fig = Figure(figsize=(6.4, 4.0), dpi=120)
+    ax = fig.subplots()
     for name, values in curves.items():
         runs = np.atleast_2d(np.asarray(values, dtype=float))
         mean = runs.mean(axis=0)
@@ -54,7 +56,4 @@ def plot_cost_curves(
     ax.grid(alpha=0.3)
     ax.legend()
     fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
-    plt.close(fig)
+    write_atomic(path, lambda f: fig.savefig(f, format="png"))

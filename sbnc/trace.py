@@ -21,6 +21,7 @@ from typing import Any
 
 import numpy as np
 
+from sbnc.io import write_atomic
 from sbnc.planners.base import PlannerState
 
 
@@ -38,7 +39,7 @@ def search_trace(state: PlannerState) -> dict[str, Any]:
     Returns:
         The trace dictionary described in the module docstring.
     """
-    tree = state.extra.tree
+    tree = state.aux.tree
     if np.ndim(tree.num_nodes) != 0:
         raise ValueError("search_trace takes one unbatched state; index the batch first")
     n = int(tree.num_nodes)
@@ -86,16 +87,15 @@ def plot_search_trace(trace: dict[str, Any], path: str | Path,
 
     Args:
         trace: a trace from :func:`search_trace` (or loaded from its JSON).
-        path: the PNG to write.
+        path: the PNG to write, atomically (parent folders are created).
         params: which parameters to draw, any of ``"theta"`` and ``"psi"``.
     """
+    # The object-oriented API draws without pyplot: no global backend, no figure manager.
     import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
     from matplotlib.cm import ScalarMappable
     from matplotlib.collections import LineCollection
     from matplotlib.colors import Normalize
+    from matplotlib.figure import Figure
 
     labels = {"theta": r"$\theta$", "psi": r"$\psi$"}
     if not params or any(p not in labels for p in params):
@@ -112,8 +112,8 @@ def plot_search_trace(trace: dict[str, Any], path: str | Path,
     norm = Normalize(0.0, 1.0)
     cmap = matplotlib.colormaps["viridis"]
 
-    fig, axes = plt.subplots(len(params), 2, figsize=(10, 3.6 * len(params)), squeeze=False,
-                             sharex=True)
+    fig = Figure(figsize=(10, 3.6 * len(params)))
+    axes = fig.subplots(len(params), 2, squeeze=False, sharex=True)
     for row, param in zip(axes, params, strict=True):
         values = np.array([node[param] for node in nodes])
         left, right = row
@@ -134,7 +134,4 @@ def plot_search_trace(trace: dict[str, Any], path: str | Path,
     for ax in axes[-1]:
         ax.set_xlabel("solver iteration (node depth)")
     fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    write_atomic(path, lambda f: fig.savefig(f, format="png", dpi=120))

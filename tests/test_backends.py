@@ -22,10 +22,17 @@ import numpy as np
 import pytest
 from mujoco import mjx
 
-from sbnc.backends import BACKEND_NAMES, CBackend, MJXBackend, default_backend, get_backend
+from sbnc.backends import (
+    BACKEND_NAMES,
+    Backend,
+    CBackend,
+    MJXBackend,
+    default_backend,
+    get_backend,
+)
 from sbnc.backends import c as c_backend
 from sbnc.planners.mppi import MPPI
-from sbnc.tasks import SimState, get_task
+from sbnc.tasks import SimState, TaskProtocol, get_task
 from sbnc.tasks.crane import Crane
 
 C = CBackend()
@@ -33,13 +40,21 @@ MJX = MJXBackend()
 PLANNER = MPPI(num_samples=16, noise_level=0.3)
 
 
+class EulerCrane(Crane):
+    """The crane with its model integrated by Euler (see the module docstring).
+
+    Tasks are immutable once built, so the model is changed in the constructor.
+    """
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__(**kwargs)
+        self.mj_model.opt.integrator = mujoco.mjtIntegrator.mjINT_EULER
+        self.mjx_model = mjx.put_model(self.mj_model)
+
+
 @pytest.fixture(scope="module")
 def crane_euler():
-    """A crane task whose model integrates with Euler (see the module docstring)."""
-    task = Crane(num_knots=4, steps_per_knot=10)
-    task.mj_model.opt.integrator = mujoco.mjtIntegrator.mjINT_EULER
-    task.mjx_model = mjx.put_model(task.mj_model)
-    return task
+    return EulerCrane(num_knots=4, steps_per_knot=10)
 
 
 @pytest.fixture(scope="module")
@@ -86,12 +101,15 @@ def mj_step_loop(model, s0, controls):
 
 
 def test_get_backend_names_and_auto():
+    """Names resolve to backends, and "auto" follows JAX's default device on any machine.
+
+    Protects the planners' default: the C engine on a CPU, MJX on an accelerator.
+    """
     assert BACKEND_NAMES == ("auto", "mjx", "c")
     assert isinstance(get_backend("mjx"), MJXBackend)
     assert isinstance(get_backend("c"), CBackend)
-    # This suite runs on the CPU, where auto means the C engine.
-    assert jax.default_backend() == "cpu"
-    assert get_backend("auto") == CBackend() == default_backend()
+    auto = CBackend() if jax.default_backend() == "cpu" else MJXBackend()
+    assert get_backend("auto") == auto == default_backend()
     assert get_backend() == default_backend()
     with pytest.raises(ValueError, match="nope") as err:
         get_backend("nope")
@@ -107,8 +125,15 @@ def test_backends_are_hashable_values():
         CBackend(threads=0)
 
 
+def test_backends_and_tasks_satisfy_the_protocols(pendulum, crane_euler):
+    for backend in (C, MJX, CBackend(threads=1)):
+        assert isinstance(backend, Backend)
+    for task in (pendulum, crane_euler, get_task("point_mass")):
+        assert isinstance(task, TaskProtocol)
+
+
 def test_planner_default_backend_is_auto(pendulum):
-    assert PLANNER.init(pendulum).backend == default_backend()
+    assert PLANNER.init(pendulum, None, jax.random.PRNGKey(0)).backend == default_backend()
 
 
 # ---------------------------------------------------------------------------
@@ -242,6 +267,25 @@ def test_vmapped_plan_with_randomised_params_equals_single_plans(crane):
         np.testing.assert_allclose(batched.best_x[i], single.best_x[0], rtol=1e-6, atol=1e-6)
     # Different models per state: the costs are not all one value.
     assert len(set(np.asarray(batched.best_cost).tolist())) == 3
+
+
+def test_release_frees_the_pools_and_caches_and_rollouts_still_work(pendulum):
+    """release()/close() empty the C engine's caches, twice is harmless, and it recovers."""
+    backend = CBackend(threads=2)
+    s0 = pendulum.initial_state()
+    controls = random_controls(pendulum, jax.random.PRNGKey(16), 3)
+    run = jax.jit(lambda u: backend.rollout(pendulum, pendulum.nominal_params(), s0, u))
+    before = run(controls)
+    assert c_backend._POOLS and c_backend._ENGINES
+    pools = list(c_backend._POOLS.values())
+    backend.close()
+    assert not c_backend._POOLS and not c_backend._ENGINES
+    assert all(pool.closed for pool in pools)
+    c_backend.release()  # a second release finds nothing to do
+    after = run(controls)  # the compiled callback re-creates its pool and engine
+    np.testing.assert_array_equal(after.qpos, before.qpos)
+    assert c_backend._POOLS and c_backend._ENGINES
+    assert not any(pool.closed for pool in c_backend._POOLS.values())
 
 
 def test_diverging_rollout_is_reported_as_nan(pendulum):

@@ -60,9 +60,29 @@ def test_registry_builds_crane() -> None:
     assert task.horizon_steps == 40
 
 
-def test_default_horizon_is_at_most_two_seconds(task: Crane) -> None:
-    assert task.horizon_steps * task.dt == pytest.approx(1.6)
-    assert task.horizon_steps * task.dt <= 2.0
+def test_default_horizon_is_8_knots_over_1_6_seconds(task: Crane) -> None:
+    """The default plan is 8 knots of 20 steps of 0.01 s, and its controls span 1.6 s.
+
+    Protects the horizon the task's docstring argues for (within the 2 s budget) and that
+    a plan's per-step controls, as planners roll them out, cover exactly that horizon.
+    """
+    assert (task.num_knots, task.steps_per_knot, task.horizon_steps) == (8, 20, 160)
+    assert task.dt == pytest.approx(0.01)
+    controls = np.asarray(task.knots_to_controls(task.nominal_controls()))
+    assert controls.shape == (task.horizon_steps, task.nu)
+    assert controls.shape[0] * task.dt == pytest.approx(1.6)
+
+
+def test_tasks_are_immutable_once_built() -> None:
+    """Tasks are static jit arguments hashed by identity, so they must not change."""
+    task = get_task("crane", num_knots=4)
+    assert hash(task) == object.__hash__(task)
+    with pytest.raises(AttributeError, match="immutable"):
+        task.num_knots = 5
+    with pytest.raises(AttributeError, match="immutable"):
+        del task.steps_per_knot
+    assert task.num_knots == 4 and task.steps_per_knot == 20
+    assert task != get_task("crane", num_knots=4)  # compared by identity
 
 
 def test_model_sizes_and_options(model: mujoco.MjModel) -> None:
@@ -235,10 +255,13 @@ def test_cost_of_a_simulated_state(task: Crane, model: mujoco.MjModel) -> None:
 
 
 def test_nominal_controls_hold_the_keyframe(task: Crane, model: mujoco.MjModel) -> None:
+    """The nominal plan is the keyframe's control, unchanged by clipping to the bounds."""
     x = task.nominal_controls()
     assert x.shape == (task.num_knots, 3)
-    np.testing.assert_allclose(x, np.tile(model.key_ctrl[0], (task.num_knots, 1)), rtol=1e-6)
-    np.testing.assert_array_equal(task.clip_controls(x), x)
+    # Exactly the float32 keyframe control: the bounds clip none of it.
+    key_ctrl = model.key_ctrl[0].astype(np.float32)
+    np.testing.assert_array_equal(x, np.tile(key_ctrl, (task.num_knots, 1)))
+    assert np.all((key_ctrl > task.u_min) & (key_ctrl < task.u_max))
 
 
 # Initial states ------------------------------------------------------------

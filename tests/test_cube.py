@@ -1,8 +1,8 @@
 """Tests of the CubeRotation task and its model, run with MuJoCo's C engine only.
 
-Batched (vmapped) MJX rollouts of this contact-rich model deadlock XLA's CPU runtime on the
-project machine, so every simulation here uses plain ``mujoco``; the cost functions (jax) are
-evaluated on the arrays it produces.
+Batched (vmapped) MJX rollouts of this contact-rich model can deadlock XLA's CPU runtime, so
+every simulation here uses plain ``mujoco``; the cost functions (jax) are evaluated on the
+arrays it produces.
 """
 
 from __future__ import annotations
@@ -14,9 +14,10 @@ import numpy as np
 import pytest
 
 from sbnc.tasks import Trajectory, get_task
-from sbnc.tasks.cube import CubeRotation, quat_mul, yaw_quat
+from sbnc.tasks.cube import CubeRotation
+from sbnc.tasks.geometry import quat_mul, yaw_quat
 
-# Published joint ranges (rad), shared/facts/tasks.md.
+# The published joint ranges (rad) of the LEAP hand.
 FINGER_RANGES = {
     "mcp": (-1.114, 1.43),
     "rot": (-1.047, 1.047),

@@ -5,6 +5,11 @@ XLA reads ``--xla_force_host_platform_device_count`` only when JAX starts. Each 
 compares sharded plans (every device, a batch of 6 that does not divide by 4) with
 unsharded ones (``devices=jax.devices()[:1]``), asserts, and prints a JSON summary of
 what it saw for the parent to check. MJX runs only on the pendulum (see test_backends).
+
+Sharding must not change a plan: every state keeps its key and runs the same program, so
+every array of the result is bit-for-bit the unsharded one, except that costs may differ
+in rounding (XLA compiles their reductions for the shard's batch size; MPPI's best cost on
+the C backend differs by an ulp).
 """
 
 from __future__ import annotations
@@ -42,18 +47,19 @@ def compare(planner, task, backend, batch, rtol):
     sharded = planner.plan(task, s0, key=key, iterations=3, backend=backend)
     single = planner.plan(task, s0, key=key, iterations=3, backend=backend,
                           devices=jax.devices()[:1])
-    leaves_a, tree_a = jax.tree.flatten(sharded)
+    leaves_a, tree_a = jax.tree_util.tree_flatten_with_path(sharded)
     leaves_b, tree_b = jax.tree.flatten(single)
     assert tree_a == tree_b
-    exact = True
-    for a, b in zip(leaves_a, leaves_b, strict=True):
+    inexact = []  # the leaves that are close but not bit-for-bit equal
+    for (path, a), b in zip(leaves_a, leaves_b, strict=True):
         a, b = np.asarray(a), np.asarray(b)
         assert a.shape == b.shape and a.shape[:1] in ((batch,), ()), (a.shape, b.shape)
         np.testing.assert_allclose(a, b, rtol=rtol, atol=rtol)
-        exact &= bool(np.array_equal(a, b))
+        if not np.array_equal(a, b):
+            inexact.append(jax.tree_util.keystr(path))
     assert np.isfinite(np.asarray(single.best_cost)).all()
     assert len(single.best_cost.sharding.device_set) == 1
-    return sharded, exact
+    return sharded, inexact
 
 def split_over_four(result, batch):
     # Every batched array, final included, holds a quarter of the batch on each device.
@@ -63,6 +69,16 @@ def split_over_four(result, batch):
         assert sorted(s.device.id for s in shards) == [0, 1, 2, 3]
         assert all(s.data.shape[0] == batch // 4 for s in shards)
 """
+
+
+def assert_only_costs_round_differently(inexact: dict[str, list[str]]) -> None:
+    """Every leaf a sharded plan does not reproduce bit for bit is a cost (module docstring).
+
+    Protects the claim that a state's plan does not depend on the device count: plans,
+    keys, trees and counters must be identical, not merely within the tolerance.
+    """
+    for planner, leaves in inexact.items():
+        assert all("cost" in leaf.rsplit(".", 1)[-1] for leaf in leaves), (planner, leaves)
 
 
 def run_forced(code: str, timeout: float) -> dict:
@@ -78,6 +94,11 @@ def run_forced(code: str, timeout: float) -> dict:
 
 
 def test_sharded_plans_equal_unsharded_on_the_c_backend():
+    """Sharded plans are the unsharded ones (costs up to rounding) on the C backend.
+
+    Protects per-state determinism under sharding, the callback's bulk call (all states
+    at once, not a shard at a time) and self-play chunks that do not divide the devices.
+    """
     seen = run_forced("""
         import os
         from learning.dataset import plan_states
@@ -121,9 +142,11 @@ def test_sharded_plans_equal_unsharded_on_the_c_backend():
     assert seen["mppi_callback_worlds"] == seen["sbnc_callback_worlds"] == [8]
     assert set(seen) == {"xla_flags", "mppi", "sbnc", "mppi_callback_worlds",
                          "sbnc_callback_worlds"}
+    assert_only_costs_round_differently({name: seen[name] for name in ("mppi", "sbnc")})
 
 
 def test_sharded_plans_equal_unsharded_on_mjx():
+    """Sharded MJX plans are the unsharded ones (costs up to rounding): per-state determinism."""
     seen = run_forced("""
         from sbnc.backends import MJXBackend
 
@@ -135,6 +158,7 @@ def test_sharded_plans_equal_unsharded_on_mjx():
         print(json.dumps(summary))
     """, timeout=300)
     assert set(seen) == {"mppi", "sbnc"}
+    assert_only_costs_round_differently(seen)
 
 
 def regression_data(task, rng, num):

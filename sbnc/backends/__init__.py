@@ -11,10 +11,9 @@ from __future__ import annotations
 
 import jax
 
+from sbnc.backends.base import Backend
 from sbnc.backends.c import CBackend
 from sbnc.backends.mjx import MJXBackend
-
-Backend = MJXBackend | CBackend
 
 BACKEND_NAMES: tuple[str, ...] = ("auto", "mjx", "c")
 

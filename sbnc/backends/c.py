@@ -17,6 +17,10 @@ whole batch and splits its output again (compiling such a plan logs "Involuntary
 rematerialization" warnings for these copies). The rollouts still run as one call on the
 host's thread pool, the resource that limits them, and the plans match unsharded ones.
 
+The thread pools and per-model caches are process-wide and created on first use;
+:func:`release` (or :meth:`CBackend.close`) shuts the pools down and empties the caches,
+and the next rollout creates them again.
+
 Where MuJoCo's C and MJX implementations differ, so do the backends: under the
 ``implicitfast`` integrator the C engine keeps only the velocity derivatives within one
 kinematic tree, so actuators or tendons that join two trees (the crane's cable between
@@ -39,7 +43,7 @@ import mujoco
 import numpy as np
 from mujoco import rollout as mj_rollout
 
-from sbnc.tasks.base import ModelParams, SimState, Task, Trajectory
+from sbnc.tasks.base import ModelParams, SimState, TaskProtocol, Trajectory
 
 _FULL = mujoco.mjtState.mjSTATE_FULLPHYSICS.value
 _CTRL = mujoco.mjtState.mjSTATE_CTRL.value
@@ -75,7 +79,7 @@ class CBackend:
             raise ValueError(f"threads must be an integer >= 1, got {self.threads!r}")
 
     def rollout(
-        self, task: Task, params: ModelParams, s0: SimState, controls: jax.Array
+        self, task: TaskProtocol, params: ModelParams, s0: SimState, controls: jax.Array
     ) -> Trajectory:
         """Simulate a batch of control sequences from one initial state.
 
@@ -126,6 +130,14 @@ class CBackend:
             sensordata=flat[..., nq + nv :],
             ctrl=controls,
         )
+
+    def close(self) -> None:
+        """Release the C engine's thread pools and caches (see :func:`release`).
+
+        They are shared by every ``CBackend`` (equal backends are one value), so this frees
+        them for all; any backend still works afterwards and re-creates what it needs.
+        """
+        release()
 
 
 class _Engine:
@@ -187,13 +199,51 @@ class _Engine:
         return randomized
 
 
+class _Pool:
+    """A ``mujoco.rollout`` thread pool that runs one batch at a time.
+
+    Its workers share one ``MjData`` list, so concurrent callbacks (e.g. from two Python
+    threads) take turns through ``lock``; ``closed`` tells a callback that waited on a pool
+    which :func:`release` shut down to take a new one.
+    """
+
+    def __init__(self, threads: int) -> None:
+        # nthread=0 runs on the calling thread: a one-thread pool would only add a hand-off.
+        self.rollout = mj_rollout.Rollout(nthread=threads if threads > 1 else 0)
+        self.lock = threading.Lock()
+        self.closed = False
+
+    def close(self) -> None:
+        """Stop the pool's threads once its current batch is done (idempotent)."""
+        with self.lock:
+            if not self.closed:
+                self.closed = True
+                self.rollout.close()
+
+
 # The C pools and scratch data are process-wide, not per backend instance, because backends
 # are hashable values (static jit arguments) and the callback is traced once per compile;
 # a pool per instance would also spawn a thread set per equal copy. Keys are the model's
 # id() with the model kept alive by its engine, so an id is never reused while cached.
 _ENGINES: OrderedDict[int, _Engine] = OrderedDict()
-_POOLS: dict[int, tuple[mj_rollout.Rollout, threading.Lock]] = {}
+_POOLS: dict[int, _Pool] = {}
 _CACHE_LOCK = threading.Lock()
+
+
+def release() -> None:
+    """Shut down the rollout thread pools and drop every cached engine and model copy.
+
+    Safe to call at any time and more than once: a rollout running meanwhile finishes first,
+    and the next rollout creates a new pool and engine.
+    """
+    # Closing under the cache lock means no new pool exists before the old ones have shut
+    # down, so two batches never share an engine's MjData list. No deadlock: a callback
+    # never takes the cache lock while it holds a pool's lock.
+    with _CACHE_LOCK:
+        for pool in _POOLS.values():
+            pool.close()
+        _POOLS.clear()
+        _ENGINES.clear()
 
 
 def _engine(model: mujoco.MjModel) -> _Engine:
@@ -207,14 +257,11 @@ def _engine(model: mujoco.MjModel) -> _Engine:
     return engine
 
 
-def _pool(threads: int) -> tuple[mj_rollout.Rollout, threading.Lock]:
-    if threads not in _POOLS:
-        # nthread=0 runs on the calling thread: a one-thread pool would only add a hand-off.
-        pool = mj_rollout.Rollout(nthread=threads if threads > 1 else 0)
-        # A pool runs one batch at a time and its workers share the MjData list, so
-        # concurrent callbacks (e.g. from two Python threads) take turns.
-        _POOLS[threads] = (pool, threading.Lock())
-    return _POOLS[threads]
+def _pool(threads: int) -> _Pool:
+    with _CACHE_LOCK:
+        if threads not in _POOLS:
+            _POOLS[threads] = _Pool(threads)
+        return _POOLS[threads]
 
 
 def _host_rollout(
@@ -273,12 +320,16 @@ def _host_rollout(
     state = np.empty((nseq, horizon, state0.shape[1]))
     sensordata = np.empty((nseq, horizon, model.nsensordata))
 
-    pool, lock = _pool(threads)
-    with lock:
-        pool.rollout(
-            models, datas, state0, ctrl, control_spec=_CTRL, skip_checks=True, nstep=horizon,
-            state=state, sensordata=sensordata,
-        )
+    while True:
+        pool = _pool(threads)
+        with pool.lock:
+            if pool.closed:  # released while this call waited: take the new pool
+                continue
+            pool.rollout.rollout(
+                models, datas, state0, ctrl, control_spec=_CTRL, skip_checks=True,
+                nstep=horizon, state=state, sensordata=sensordata,
+            )
+            break
 
     out = np.concatenate(
         [state[..., engine.qpos_at : engine.qvel_at + model.nv], sensordata], axis=-1

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import jax
 from mujoco import mjx
 
-from sbnc.tasks.base import ModelParams, SimState, Task, Trajectory
+from sbnc.tasks.base import ModelParams, SimState, TaskProtocol, Trajectory
 
 
 @dataclass(frozen=True)
@@ -17,7 +17,7 @@ class MJXBackend:
     name: str = "mjx"
 
     def rollout(
-        self, task: Task, params: ModelParams, s0: SimState, controls: jax.Array
+        self, task: TaskProtocol, params: ModelParams, s0: SimState, controls: jax.Array
     ) -> Trajectory:
         """Simulate a batch of control sequences from one initial state.
 

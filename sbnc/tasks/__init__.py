@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import importlib
+from typing import Any
 
-from sbnc.tasks.base import ModelParams, SimState, Task, Trajectory
+from sbnc.tasks.base import ModelParams, SimState, Task, TaskProtocol, Trajectory
 
 _REGISTRY: dict[str, str] = {
     "crane": "sbnc.tasks.crane:Crane",
@@ -16,7 +17,7 @@ _REGISTRY: dict[str, str] = {
 TASK_NAMES: tuple[str, ...] = tuple(_REGISTRY)
 
 
-def get_task(name: str, **kwargs) -> Task:
+def get_task(name: str, **kwargs: Any) -> Task:
     """Build a task by name.
 
     Args:
@@ -32,4 +33,6 @@ def get_task(name: str, **kwargs) -> Task:
     return getattr(importlib.import_module(module), cls)(**kwargs)
 
 
-__all__ = ["TASK_NAMES", "ModelParams", "SimState", "Task", "Trajectory", "get_task"]
+__all__ = [
+    "TASK_NAMES", "ModelParams", "SimState", "Task", "TaskProtocol", "Trajectory", "get_task",
+]

@@ -7,8 +7,9 @@ returns those arrays (MJX, MuJoCo's C engine) can drive any planner.
 
 from __future__ import annotations
 
-from pathlib import Path
-from typing import NamedTuple
+from importlib.resources import as_file, files
+from importlib.resources.abc import Traversable
+from typing import Any, NamedTuple, Protocol, runtime_checkable
 
 import jax
 import jax.numpy as jnp
@@ -25,7 +26,9 @@ same dictionary works for every backend (``mjx.Model.replace`` on MJX, attribute
 assignment on a ``mujoco.MjModel`` copy for the C engine).
 """
 
-MODELS_DIR = Path(__file__).resolve().parents[2] / "models"
+# The MJCF scenes are package data, so they ship in the wheel and resolve the same in an
+# editable install (the repository's top-level models/ links to this folder).
+MODELS_DIR: Traversable = files("sbnc") / "models"
 
 
 class SimState(NamedTuple):
@@ -50,7 +53,63 @@ class Trajectory(NamedTuple):
     ctrl: Array
 
 
-class Task:
+@runtime_checkable
+class TaskProtocol(Protocol):
+    """What planners and rollout backends use of a task; :class:`Task` provides all of it.
+
+    A task is a static argument of jitted functions, so an implementation must be hashable
+    and must not change once built (a jitted function traced with it would not see it).
+    """
+
+    name: str
+    num_knots: int
+    steps_per_knot: int
+    mj_model: mujoco.MjModel
+    mjx_model: mjx.Model
+    u_min: Array
+    u_max: Array
+
+    @property
+    def nu(self) -> int: ...
+
+    @property
+    def dt(self) -> float: ...
+
+    @property
+    def horizon_steps(self) -> int: ...
+
+    def running_cost(self, qpos: Array, qvel: Array, sensordata: Array, ctrl: Array) -> Array:
+        ...
+
+    def terminal_cost(self, qpos: Array, qvel: Array, sensordata: Array) -> Array: ...
+
+    def trajectory_cost(self, traj: Trajectory) -> Array: ...
+
+    def clip_controls(self, x: Array) -> Array: ...
+
+    def knots_to_controls(self, x: Array) -> Array: ...
+
+    def nominal_controls(self) -> Array: ...
+
+    def initial_state(self) -> SimState: ...
+
+    def nominal_params(self) -> ModelParams: ...
+
+
+class _FrozenAfterInit(type):
+    """Metaclass that freezes an instance once its outermost ``__init__`` has returned.
+
+    Freezing in the metaclass's ``__call__`` (not at the end of ``Task.__init__``) lets
+    every subclass ``__init__`` set its own attributes after calling ``super().__init__``.
+    """
+
+    def __call__(cls, *args: Any, **kwargs: Any) -> Any:
+        instance = super().__call__(*args, **kwargs)
+        object.__setattr__(instance, "_frozen", True)
+        return instance
+
+
+class Task(metaclass=_FrozenAfterInit):
     """Base class of planning tasks.
 
     Subclasses load an MJCF model and define ``running_cost``, ``terminal_cost``,
@@ -58,15 +117,32 @@ class Task:
     A plan is ``num_knots`` control knots, each held for ``steps_per_knot``
     simulation steps (zero-order hold).
 
-    Tasks are compared and hashed by identity, so one task object can be a static
-    argument of jitted functions.
+    A task is immutable once built: setting or deleting an attribute after construction
+    raises AttributeError (subclasses set theirs in ``__init__``; for other settings, build
+    another task). Tasks are compared and hashed by identity, so one task object can be a
+    static argument of jitted functions: a task holds an ``MjModel`` and device arrays,
+    which have no cheap exact content hash, and with the task frozen its identity stands
+    for its content (two tasks built alike merely compile separately). The ``MjModel``
+    itself stays a mutable MuJoCo object; changing it after the first jitted call is not
+    seen by that call's compiled program.
     """
 
     name: str = "task"
     randomized_fields: tuple[str, ...] = ()
     """The ``mjModel`` fields that ``randomize_params`` changes."""
+    _frozen: bool = False
 
     def __init__(self, mj_model: mujoco.MjModel, num_knots: int, steps_per_knot: int) -> None:
+        """Set up the sizes and control bounds of a task on a compiled model.
+
+        Args:
+            mj_model: the task's MuJoCo model (its MJX copy is made here).
+            num_knots: control knots K of a plan.
+            steps_per_knot: simulation steps each knot is held for.
+
+        Raises:
+            ValueError: if ``num_knots`` or ``steps_per_knot`` is below 1.
+        """
         if num_knots < 1 or steps_per_knot < 1:
             raise ValueError("num_knots and steps_per_knot must be positive")
         self.mj_model = mj_model
@@ -78,10 +154,28 @@ class Task:
         self.u_min = jnp.asarray(np.where(limited, ctrlrange[:, 0], -np.inf), jnp.float32)
         self.u_max = jnp.asarray(np.where(limited, ctrlrange[:, 1], np.inf), jnp.float32)
 
+    def __setattr__(self, name: str, value: Any) -> None:
+        if self._frozen:
+            raise AttributeError(
+                f"{type(self).__name__} is immutable once built: cannot set {name!r} "
+                "(set it in a subclass's __init__, or build another task)"
+            )
+        super().__setattr__(name, value)
+
+    def __delattr__(self, name: str) -> None:
+        if self._frozen:
+            raise AttributeError(
+                f"{type(self).__name__} is immutable once built: cannot delete {name!r}"
+            )
+        super().__delattr__(name)
+
     @staticmethod
     def load_model(filename: str) -> mujoco.MjModel:
-        """Compile an MJCF file from the repository's ``models/`` folder."""
-        return mujoco.MjModel.from_xml_path(str(MODELS_DIR / filename))
+        """Compile an MJCF scene shipped in the package's ``models/`` folder."""
+        # MuJoCo reads a file path; as_file gives one even from a zipped install (the
+        # scenes include no other files, so one extracted file is enough).
+        with as_file(MODELS_DIR / filename) as path:
+            return mujoco.MjModel.from_xml_path(str(path))
 
     # Sizes -----------------------------------------------------------------
 
@@ -169,11 +263,6 @@ class Task:
     def state_vector(self, state: SimState) -> Array:
         """Flat state vector [qpos, qvel] (what the learned prior reads)."""
         return jnp.concatenate([state.qpos, state.qvel], axis=-1)
-
-    def state_from_vector(self, vec: Array) -> SimState:
-        """Inverse of ``state_vector``."""
-        nq = self.mj_model.nq
-        return SimState(vec[..., :nq], vec[..., nq:])
 
     # Domain randomisation --------------------------------------------------
 

@@ -8,8 +8,9 @@ import mujoco
 import numpy as np
 
 from sbnc.tasks.base import Array, ModelParams, SimState, Task
+from sbnc.tasks.geometry import quat_mul, quat_to_mat, rotate
 
-# Published randomisation defaults (shared/facts/tasks.md, "Crane").
+# The published randomisation defaults of the crane experiment.
 DAMPING_RANGE = (0.05, 20.0)
 """One multiplier for every dof's damping."""
 PAYLOAD_MASS_RANGE = (0.5, 2.0)
@@ -40,38 +41,6 @@ NUM_CANDIDATES = 64
 the floor), so all 64 miss with probability ~1e-16; then the keyframe (itself in range) is used."""
 
 
-def _rotate(axis: Array, angle: Array, v: Array) -> Array:
-    """Rotate ``v`` by ``angle`` about the unit ``axis`` (Rodrigues' formula)."""
-    c, s = jnp.cos(angle), jnp.sin(angle)
-    return v * c + jnp.cross(axis, v) * s + axis * jnp.dot(axis, v) * (1.0 - c)
-
-
-def _quat_mul(a: Array, b: Array) -> Array:
-    """Hamilton product of two quaternions (w, x, y, z), MuJoCo's convention."""
-    aw, ax, ay, az = a[0], a[1], a[2], a[3]
-    bw, bx, by, bz = b[0], b[1], b[2], b[3]
-    return jnp.stack(
-        [
-            aw * bw - ax * bx - ay * by - az * bz,
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-        ]
-    )
-
-
-def _quat_to_mat(q: Array) -> Array:
-    """Rotation matrix of a unit quaternion (w, x, y, z)."""
-    w, x, y, z = q[0], q[1], q[2], q[3]
-    return jnp.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-        ]
-    )
-
-
 class Crane(Task):
     """Bring the lower end of a crane's hanging payload to a fixed target point.
 
@@ -80,15 +49,9 @@ class Crane(Task):
     three position servos (slew, luff, hoist), whose controls are absolute joint angles
     and cable length. The payload is underactuated: it moves only through the cable.
 
-    Horizon: the default 8 knots x 20 steps x 0.01 s = 1.6 s. The slowest mode is the slew
-    servo (kp 10 on a ~2.7 kg m^2 boom: natural frequency ~1.9 rad/s), and a start may need
-    up to ~1 rad of slew; the payload's pendulum period is ~1.4-2.6 s over the sampled cable
-    lengths. Measured with open-loop CEM (512 samples, 16 elites, 200 iterations, MuJoCo C)
-    from eight starts 1.4-1.5 m from the target (four needing the most slew, four random),
-    the median distance of the payload end to the target at the end of the best plan was
-    0.17 / 0.07 m (hard / random starts) for a 1.2 s horizon, 0.07 / 0.025 m for 1.6 s and
-    0.044 / 0.011 m for 2.0 s. 1.6 s already brings a 1.5 m start to within a few cm; 2.0 s
-    gains little more for 25% more simulation per rollout.
+    Horizon: the default 8 knots x 20 steps x 0.01 s = 1.6 s, long enough for the slow slew
+    servo (natural frequency ~1.9 rad/s) to bring a 1.5 m start within a few cm of the
+    target, where 2.0 s gains little for 25% more simulation per rollout.
 
     Costs read the two sensors only: ``sensordata[0:3]`` is the payload end's position
     relative to the target and ``sensordata[3:6]`` its linear velocity.
@@ -196,8 +159,8 @@ class Crane(Task):
         """
         # Luff first, about its axis at zero slew; then slew carries the luff frame along.
         arm = self._luff_anchor - self._slew_anchor
-        arm = arm + _rotate(self._luff_axis, luff, self._tip0 - self._luff_anchor)
-        return self._slew_anchor + _rotate(self._slew_axis, slew, arm)
+        arm = arm + rotate(self._luff_axis, luff, self._tip0 - self._luff_anchor)
+        return self._slew_anchor + rotate(self._slew_axis, slew, arm)
 
     def hanging_payload(
         self, slew: Array, luff: Array, cable: Array, swing_x: Array, swing_y: Array
@@ -219,11 +182,11 @@ class Crane(Task):
         """
         half_x, half_y = 0.5 * swing_x, 0.5 * swing_y
         zero = jnp.zeros_like(half_x)
-        quat = _quat_mul(
+        quat = quat_mul(
             jnp.stack([jnp.cos(half_y), zero, jnp.sin(half_y), zero]),
             jnp.stack([jnp.cos(half_x), jnp.sin(half_x), zero, zero]),
         )
-        rot = _quat_to_mat(quat)
+        rot = quat_to_mat(quat)
         # The body's z axis points from the payload up the cable to the tip.
         top = self.boom_tip(slew, luff) - cable * rot[:, 2]
         pos = top - rot @ self._top_local

@@ -14,70 +14,21 @@ import mujoco
 import numpy as np
 
 from sbnc.tasks.base import Array, ModelParams, SimState, Task
+from sbnc.tasks.geometry import quat_conj, quat_mul, quat_to_rotvec, yaw_quat
 
 _POSITION_TOLERANCE = 0.015
 """Radius (m) of the horizontal region around the grasp site in which the cube goes unpenalised."""
-
-
-def quat_mul(a: Array, b: Array) -> Array:
-    """Hamilton product a ⊗ b of quaternions stored as (w, x, y, z)."""
-    aw, ax, ay, az = a[..., 0], a[..., 1], a[..., 2], a[..., 3]
-    bw, bx, by, bz = b[..., 0], b[..., 1], b[..., 2], b[..., 3]
-    return jnp.stack(
-        [
-            aw * bw - ax * bx - ay * by - az * bz,
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-        ],
-        axis=-1,
-    )
-
-
-def quat_conj(q: Array) -> Array:
-    """Conjugate of a quaternion (the inverse of a unit quaternion)."""
-    return q * jnp.array([1.0, -1.0, -1.0, -1.0], dtype=q.dtype)
-
-
-def quat_to_rotvec(q: Array) -> Array:
-    """Rotation vector (axis times angle, angle in [0, pi]) of a unit quaternion.
-
-    q and -q give the same vector: the sign is fixed by making the scalar part non-negative,
-    so a cube that has turned by 2*pi is not mistaken for one that is maximally wrong.
-    """
-    q = jnp.where(q[..., :1] < 0.0, -q, q)
-    w, v = q[..., 0], q[..., 1:]
-    s2 = jnp.sum(jnp.square(v), axis=-1)
-    small = s2 < 1e-14
-    # angle / sin(angle / 2) tends to 2 / w as the rotation vanishes. Branch (and keep the unused
-    # branch away from 0, since jnp.where differentiates both) so that neither the value nor
-    # its gradient is NaN at the goal.
-    s = jnp.sqrt(jnp.where(small, 1.0, s2))
-    scale = jnp.where(small, 2.0 / jnp.maximum(w, 1e-7), 2.0 * jnp.arctan2(s, w) / s)
-    return scale[..., None] * v
-
-
-def yaw_quat(angle: Array | float) -> Array:
-    """Quaternion of a rotation by ``angle`` (rad) about the world vertical axis."""
-    half = 0.5 * jnp.asarray(angle, jnp.float32)
-    zero = jnp.zeros_like(half)
-    return jnp.stack([jnp.cos(half), zero, zero, jnp.sin(half)], axis=-1)
 
 
 class CubeRotation(Task):
     """Rotate a cube held on the LEAP hand to a goal orientation while keeping it in the grasp.
 
     Horizon: the default plan is 8 knots of 10 steps (0.8 s at dt = 0.01 s), against the
-    published MPC setting of 4 knots over 0.25 s. The paper plans open loop from a fixed s0, so
-    the whole 90 degree turn has to fit in one plan, and 0.25 s cannot hold it: the servos are
-    slow, a finger settling on a new set-point with a time constant of (damping 0.05 + kv 0.01)
-    / kp 0.2 = 0.3 s, and a turn takes a push and a catch. Checked on this model with a plain
-    cross-entropy search (128 samples, 60 iterations, MuJoCo's C engine): at 0.8 s its
-    best-cost plans end 10 to 20 degrees from the goal with the cube still on the fingers, and
-    single samples within 4 degrees; at 0.6 s single samples get there too, but the best-cost
-    plans stop 25 to 35 degrees short, so 0.8 s leaves margin. Knots every 0.1 s (a third of
-    the servo time constant) are fine enough for those strokes while keeping the search at
-    128 dimensions; 80 steps stays inside the project's budget of 100 per rollout.
+    published MPC setting of 4 knots over 0.25 s: the plan is open loop from a fixed s0, so the
+    whole 90 degree turn has to fit in it, and the slow servos (a finger settles on a new
+    set-point with a time constant of (damping 0.05 + kv 0.01) / kp 0.2 = 0.3 s) need about
+    0.8 s for the push and catch of a turn. Knots every 0.1 s (a third of that time constant)
+    keep the search at 128 dimensions and the rollout at 80 steps, inside a budget of 100.
 
     Attributes:
         goal_quat: goal orientation of the cube (w, x, y, z).

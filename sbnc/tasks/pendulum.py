@@ -5,7 +5,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from sbnc.tasks.base import SimState, Task
+from sbnc.tasks.base import Array, ModelParams, SimState, Task
 
 
 class Pendulum(Task):
@@ -20,23 +20,33 @@ class Pendulum(Task):
     randomized_fields = ("dof_damping", "body_mass")
 
     def __init__(self, num_knots: int = 10, steps_per_knot: int = 5) -> None:
+        """Build the task.
+
+        Args:
+            num_knots: control knots K of a plan.
+            steps_per_knot: simulation steps each knot is held for.
+        """
         super().__init__(self.load_model("pendulum.xml"), num_knots, steps_per_knot)
 
-    def running_cost(self, qpos, qvel, sensordata, ctrl):
+    def running_cost(self, qpos: Array, qvel: Array, sensordata: Array, ctrl: Array) -> Array:
+        """(1 + cos theta)^2 + 0.1 omega^2 + 0.01 |u|^2."""
         # 1 + cos(theta) is 0 upright and 2 hanging: smooth and free of angle wrapping.
         return (1.0 + jnp.cos(qpos[0])) ** 2 + 0.1 * qvel[0] ** 2 + 0.01 * jnp.sum(ctrl**2)
 
-    def terminal_cost(self, qpos, qvel, sensordata):
+    def terminal_cost(self, qpos: Array, qvel: Array, sensordata: Array) -> Array:
+        """10 (1 + cos theta)^2 + omega^2."""
         return 10.0 * (1.0 + jnp.cos(qpos[0])) ** 2 + qvel[0] ** 2
 
-    def sample_initial_state(self, key: jax.Array) -> SimState:
+    def sample_initial_state(self, key: Array) -> SimState:
+        """Angle and angular velocity each uniform in [-0.5, 0.5] (near hanging, at rest)."""
         k1, k2 = jax.random.split(key)
         return SimState(
             jax.random.uniform(k1, (1,), minval=-0.5, maxval=0.5),
             jax.random.uniform(k2, (1,), minval=-0.5, maxval=0.5),
         )
 
-    def randomize_params(self, key: jax.Array):
+    def randomize_params(self, key: Array) -> ModelParams:
+        """Damping scaled by U[0.5, 2] and mass by U[0.8, 1.2]."""
         k1, k2 = jax.random.split(key)
         nominal = self.nominal_params()
         damping = jax.random.uniform(k1, (), minval=0.5, maxval=2.0)
