@@ -116,3 +116,25 @@ def record_visit(search: SearchState, visit: Visit, data: Any, cost: Array,
     if rollout_depth == 0:
         return expansion()
     return jax.lax.cond(visit.rolling, rollout_step, expansion)
+
+
+def record_children(search: SearchState, node: Array, children: Any, costs: Array,
+                    start_cost: Array) -> SearchState:
+    """Add every child of ``node`` at once (batched expansion), each backed up with its cost.
+
+    Args:
+        search: the search before the step (no rollout in progress).
+        node: the expanded node.
+        children: the children's payloads, each leaf with a leading action axis A.
+        costs: (A,) the children's costs.
+        start_cost: the cost of ``node``'s payload where the step measured it (lowers
+            the root's cost when the root was expanded).
+    """
+    tree = tree_lib.lower_cost(search.tree, tree_lib.ROOT,
+                               jnp.where(node == tree_lib.ROOT, start_cost, jnp.inf))
+    for action in range(costs.shape[0]):
+        data = jax.tree.map(lambda leaf, a=action: leaf[a], children)
+        tree, child = tree_lib.expand(tree, node, jnp.asarray(action, jnp.int32), data,
+                                      costs[action])
+        tree = tree_lib.backup(tree, child, costs[action])
+    return search._replace(tree=tree)

@@ -44,6 +44,7 @@ class Tree(NamedTuple):
         visits: (C,) visit counts (the root's creation counts as its first visit).
         value_sum: (C,) sum of the finite costs backed up through the node.
         value_count: (C,) number of finite costs backed up through the node.
+        value_best: (C,) least finite cost backed up through the node (+inf before any).
         cost: (C,) the node's own cost, as given to :func:`expand`.
         data: payload pytree, each leaf with leading axis C.
         num_nodes: () nodes in use.
@@ -58,6 +59,7 @@ class Tree(NamedTuple):
     visits: Array
     value_sum: Array
     value_count: Array
+    value_best: Array
     cost: Array
     data: Any
     num_nodes: Array
@@ -100,6 +102,7 @@ def init(capacity: int, num_actions: int, root_data: Any, root_cost: Array | flo
         visits=jnp.zeros((capacity,), jnp.int32).at[ROOT].set(1),
         value_sum=jnp.zeros((capacity,), jnp.float32),
         value_count=jnp.zeros((capacity,), jnp.int32),
+        value_best=jnp.full((capacity,), jnp.inf, jnp.float32),
         cost=jnp.full((capacity,), jnp.inf, jnp.float32).at[ROOT].set(root_cost),
         data=jax.tree.map(slots, root_data),
         num_nodes=jnp.ones((), jnp.int32),
@@ -108,8 +111,14 @@ def init(capacity: int, num_actions: int, root_data: Any, root_cost: Array | flo
     )
 
 
-def normalized_values(tree: Tree) -> Array:
-    """Mean backed-up value of every node, normalised to [0, 1] (1 is best).
+BACKUPS = ("mean", "max")
+"""How a node's value summarises the costs backed up through it: their mean (Alg. 1), or
+the best of them ("max" value: the least cost found in the subtree, single-player MCTS's
+match for Save Best's objective)."""
+
+
+def normalized_values(tree: Tree, backup: str = "mean") -> Array:
+    """Backed-up value of every node, normalised to [0, 1] (1 is best).
 
     A backed-up cost J maps to q = (J_max - J) / (J_max - J_min), with J_min and J_max
     the extreme finite costs backed up so far, and a non-finite cost to q = 0; a node's
@@ -117,12 +126,18 @@ def normalized_values(tree: Tree) -> Array:
     this is computed from the raw sums, so the statistics stay exact as the range grows.
     While every finite cost is equal (zero range) all values are 0. Nodes without
     backups get 0; the root's creation visit is no backup and is left out of its mean.
+    With ``backup="max"`` a node's value is q of the least cost backed up through it.
 
     Returns:
         (C,) values in [0, 1].
     """
+    if backup not in BACKUPS:
+        raise ValueError(f"backup must be one of {BACKUPS}, got {backup!r}")
     spread = tree.value_max - tree.value_min
     scale = jnp.where(spread > 0, spread, 1.0)
+    if backup == "max":
+        best = jnp.where(jnp.isfinite(tree.value_best), tree.value_max - tree.value_best, 0.0)
+        return jnp.clip(best / scale, 0.0, 1.0)
     # Sum over the node's finite backups of (J_max - J_i), without a 0 * inf for empty nodes.
     gap = jnp.where(
         tree.value_count > 0, tree.value_count * tree.value_max - tree.value_sum, 0.0
@@ -132,7 +147,8 @@ def normalized_values(tree: Tree) -> Array:
     return jnp.clip(q, 0.0, 1.0)
 
 
-def ucb_scores(tree: Tree, node: Array, c: float, first_play: float | None = None) -> Array:
+def ucb_scores(tree: Tree, node: Array, c: float, first_play: float | None = None,
+               backup: str = "mean") -> Array:
     """Alg. 1's selection score of each action at ``node``.
 
     ``value(z') + c * sqrt(visits(z)) / visits(z')`` with value(z') from
@@ -140,6 +156,7 @@ def ucb_scores(tree: Tree, node: Array, c: float, first_play: float | None = Non
     of a node is tried before any is revisited), or, with ``first_play`` = r, what a
     once-visited child valued at ``value(z) - r`` would score ("first-play urgency"),
     so the search can follow a good child deeper before trying all of its siblings.
+    ``backup`` picks the value (:data:`BACKUPS`).
 
     Returns:
         (A,) scores.
@@ -147,7 +164,7 @@ def ucb_scores(tree: Tree, node: Array, c: float, first_play: float | None = Non
     child = tree.children[node]
     expanded = child != UNSET
     safe = jnp.where(expanded, child, ROOT)
-    all_values = normalized_values(tree)
+    all_values = normalized_values(tree, backup)
     values = all_values[safe]
     child_visits = jnp.maximum(tree.visits[safe], 1).astype(jnp.float32)
     bonus = c * jnp.sqrt(tree.visits[node].astype(jnp.float32)) / child_visits
@@ -165,18 +182,34 @@ is followed (ties to the lowest index). Pass one to :func:`select`, as mctx pass
 ``interior_action_selection_fn``."""
 
 
-def ucb(c: float) -> Scorer:
+def ucb(c: float, backup: str = "mean") -> Scorer:
     """Alg. 1's rule: UCB on normalised values, every untried action first (in order)."""
-    return lambda tree, node: ucb_scores(tree, node, c)
+    return lambda tree, node: ucb_scores(tree, node, c, backup=backup)
 
 
-def first_play_ucb(c: float, urgency: float) -> Scorer:
+def first_play_ucb(c: float, urgency: float, backup: str = "mean") -> Scorer:
     """UCB with first-play urgency: an untried action scores ``urgency`` below its parent.
 
     A child that beats its parent by more than the urgency is followed before the
     parent's other actions are tried, so good paths grow deep.
     """
-    return lambda tree, node: ucb_scores(tree, node, c, urgency)
+    return lambda tree, node: ucb_scores(tree, node, c, urgency, backup)
+
+
+def widened(scorer: Scorer, k: float, alpha: float) -> Scorer:
+    """Progressive widening of ``scorer``: a node of n visits has at most max(1, k n^alpha)
+    children; while it has that many, its untried actions are closed and the search
+    descends into the children it has.
+    """
+
+    def score(tree: Tree, node: Array) -> Array:
+        scores = scorer(tree, node)
+        expanded = tree.children[node] != UNSET
+        limit = jnp.maximum(k * tree.visits[node].astype(jnp.float32) ** alpha, 1.0)
+        room = jnp.sum(expanded) < limit
+        return jnp.where(expanded | room, scores, -jnp.inf)
+
+    return score
 
 
 def select(tree: Tree, scorer: Scorer, max_depth: int | None = None) -> tuple[Array, Array]:
@@ -259,24 +292,29 @@ def backup(tree: Tree, node: Array, value: Array) -> Tree:
     add = jnp.where(finite, value, 0.0).astype(jnp.float32)
     count = finite.astype(jnp.int32)
 
+    best = jnp.where(finite, add, jnp.inf)
+
     def body(carry):
-        n, visits, value_sum, value_count = carry
+        n, visits, value_sum, value_count, value_best = carry
         return (
             tree.parent[n],
             visits.at[n].add(1),
             value_sum.at[n].add(add),
             value_count.at[n].add(count),
+            value_best.at[n].min(best),
         )
 
-    _, visits, value_sum, value_count = jax.lax.while_loop(
+    _, visits, value_sum, value_count, value_best = jax.lax.while_loop(
         lambda carry: carry[0] != UNSET,
         body,
-        (jnp.asarray(node, jnp.int32), tree.visits, tree.value_sum, tree.value_count),
+        (jnp.asarray(node, jnp.int32), tree.visits, tree.value_sum, tree.value_count,
+         tree.value_best),
     )
     return tree._replace(
         visits=visits,
         value_sum=value_sum,
         value_count=value_count,
+        value_best=value_best,
         value_min=jnp.where(finite, jnp.minimum(tree.value_min, add), tree.value_min),
         value_max=jnp.where(finite, jnp.maximum(tree.value_max, add), tree.value_max),
     )

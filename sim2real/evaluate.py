@@ -17,7 +17,6 @@ knot), pi_SBPC warm-starts from its shifted plan and pi_SBPC+LM from the prior.
 from __future__ import annotations
 
 import argparse
-import csv
 import sys
 import time
 from collections.abc import Callable
@@ -217,7 +216,7 @@ def write_outputs(out_dir: Path, raw: dict[str, Any], rows: list[dict[str, Any]]
     """Write fig6.png, sim2real.md, sim2real.csv and sim2real.json."""
     import numpy as np
 
-    from sbnc.io import write_json
+    from sbnc.io import write_csv, write_json, write_text
     from sbnc.plotting import plot_cost_curves
 
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -231,10 +230,7 @@ def write_outputs(out_dir: Path, raw: dict[str, Any], rows: list[dict[str, Any]]
     )
     fields = list(dict.fromkeys(k for r in rows for k in r))
     csv_path = out_dir / "sim2real.csv"
-    with csv_path.open("w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=fields)
-        writer.writeheader()
-        writer.writerows(rows)
+    write_csv(csv_path, rows, fields)
     md = [f"Sim-to-real on {raw['task']}: {cfg['models']} f_real models x {cfg['states']} "
           f"held-out states, {cfg['iterations']} SBNC iterations (open loop); closed loop "
           f"{cfg['mpc_steps']} control steps x {cfg['mpc_iterations']} iterations per replan.",
@@ -251,7 +247,7 @@ def write_outputs(out_dir: Path, raw: dict[str, Any], rows: list[dict[str, Any]]
     if cfg["mpc_steps"] and not raw["closed_loop"]:
         md += ["", "The closed-loop stage has not finished (open-loop results only)."]
     md_path = out_dir / "sim2real.md"
-    md_path.write_text("\n".join(md) + "\n")
+    write_text(md_path, "\n".join(md) + "\n")
     json_path = out_dir / "sim2real.json"
     write_json(json_path, {
         **meta, **raw, "table": rows,

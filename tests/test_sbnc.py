@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import json
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -416,6 +417,13 @@ def test_config_and_registry():
         dict(ucb_c=-1.0),
         dict(rollout_depth=-1),
         dict(max_depth=0),
+        dict(backup="median"),
+        dict(widening=(0.0, 0.5)),
+        dict(anneal=-1.0),
+        dict(theta_floor=2.0),
+        dict(noise_reading="log"),
+        dict(expansion="all"),
+        dict(expansion="batched", first_play=0.1),
         dict(temperature=0.0),
         dict(action_ordering="later"),
         dict(first_play=-0.1),
@@ -468,3 +476,131 @@ def test_search_trace(searched, tmp_path):
         assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     with pytest.raises(ValueError, match="params"):
         plot_search_trace(trace, tmp_path / "bad.png", params=("sigma",))
+
+
+# ---------------------------------------------------------------------------
+# Search options beyond Alg. 1
+# ---------------------------------------------------------------------------
+
+
+def test_max_backup_on_a_hand_built_tree():
+    """backup="max": a node's value is its subtree's best cost, not the mean of its backups."""
+    tree = tree_lib.init(6, 3, jnp.zeros(()))
+    # Root -> a (cost 1) -> a1 (cost 9), a2 (cost 0.5); root -> b (cost 3), c (cost 5).
+    tree, a = tree_lib.expand(tree, 0, 0, 0.0, 1.0)
+    tree = tree_lib.backup(tree, a, jnp.asarray(1.0))
+    tree, b = tree_lib.expand(tree, 0, 1, 0.0, 3.0)
+    tree = tree_lib.backup(tree, b, jnp.asarray(3.0))
+    for action, cost in ((0, 9.0), (1, 0.5)):
+        tree, child = tree_lib.expand(tree, a, action, 0.0, cost)
+        tree = tree_lib.backup(tree, child, jnp.asarray(cost))
+    tree, c = tree_lib.expand(tree, 0, 2, 0.0, 5.0)
+    tree = tree_lib.backup(tree, c, jnp.asarray(5.0))
+    np.testing.assert_allclose(np.asarray(tree.value_best)[:5], [0.5, 0.5, 3.0, 9.0, 0.5])
+    q_max = np.asarray(tree_lib.normalized_values(tree, "max"))
+    q_mean = np.asarray(tree_lib.normalized_values(tree, "mean"))
+    # Range [0.5, 9]: a's best is the best cost (q = 1); its mean (1 + 9 + 0.5) / 3 is worse
+    # than b's 3, so the mean ranks b above a and the max ranks a above b.
+    np.testing.assert_allclose(q_max[[1, 2]], [1.0, (9 - 3) / 8.5], rtol=1e-6)
+    np.testing.assert_allclose(q_mean[1], (9 - 3.5) / 8.5, rtol=1e-6)
+    assert q_mean[1] < q_mean[2] and q_max[1] > q_max[2]
+    # With every root action tried, c = 0 follows the best value: a (then its untried
+    # action 2) under max, b (a leaf) under the mean.
+    assert tuple(int(v) for v in tree_lib.select(tree, tree_lib.ucb(0.0, "max"))) == (1, 2)
+    assert tuple(int(v) for v in tree_lib.select(tree, tree_lib.ucb(0.0))) == (2, 0)
+    with pytest.raises(ValueError, match="backup"):
+        tree_lib.normalized_values(tree, "median")
+
+
+@pytest.mark.parametrize(("k", "alpha"), [(1.0, 0.5), (2.0, 0.0)])
+def test_progressive_widening_limits_children(k, alpha):
+    """A node of n visits never has more than max(1, k n^alpha) children."""
+    tree = tree_lib.init(40, 9, jnp.zeros(()))
+    scorer = tree_lib.widened(tree_lib.ucb(0.01), k, alpha)
+    for step in range(39):
+        node, action = tree_lib.select(tree, scorer)
+        # A node's children may only be added while it is under its limit.
+        visits = int(tree.visits[node])
+        children = int(np.sum(np.asarray(tree.children[node]) >= 0))
+        assert children < max(1.0, k * visits**alpha)
+        cost = jnp.asarray(1.0 + 0.01 * step)
+        tree, child = tree_lib.expand(tree, node, action, cost, cost)
+        tree = tree_lib.backup(tree, child, cost)
+    check_tree(tree)
+    assert int(np.max(tree.depth)) > 2, "widening sends the search deeper than 9-wide levels"
+
+
+@pytest.mark.parametrize("task_name", ["point_mass", "pendulum"])
+def test_paper_variant_reproduces_alg1_bit_for_bit(task_name):
+    """``sbnc-paper`` (variant="paper") is the SBNC that produced the committed results.
+
+    The reference numbers were written by the SBNC of the commit before the search options
+    existed (tests/data/sbnc_alg1_reference.json); the C engine is deterministic, so the
+    plans must match exactly.
+    """
+    from sbnc.backends import get_backend
+
+    ref = json.loads((Path(__file__).parent / "data" / "sbnc_alg1_reference.json").read_text())
+    ref = ref[task_name]
+    task = get_task(task_name, **ref["kwargs"])
+    planner = make_planner("sbnc", task_name, variant="paper", num_samples=8)
+    assert planner == make_planner("sbnc-paper", task_name, num_samples=8)
+    s0 = task.sample_initial_states(jax.random.PRNGKey(2), 3)
+    result = planner.plan(task, s0, key=jax.random.PRNGKey(7), iterations=ref["iterations"],
+                          backend=get_backend("c"))
+    np.testing.assert_array_equal(np.asarray(result.cost_history),
+                                  np.asarray(ref["cost_history"], np.float32))
+    np.testing.assert_array_equal(np.asarray(result.best_x),
+                                  np.asarray(ref["best_x"], np.float32))
+
+
+def test_batched_expansion_spends_exactly_the_budget(small):
+    """Every step rolls out N + 1 sequences, split between all |A| children of a leaf."""
+    from sbnc.planners.sbnc import sample_split
+
+    counts = sample_split(20, 9, 0, 0.3)
+    assert counts.sum() == 20 and counts[0] == 6 and np.all(counts[1:] >= 1)
+    assert sample_split(9, 9, 0, 0.5).tolist() == [1] * 9
+    with pytest.raises(ValueError, match="num_samples"):
+        SBNC(num_samples=4, expansion="batched")
+    planner = SBNC(num_samples=18, expansion="batched", backup="max")
+    iterations = 7
+    result = planner.plan(small, key=jax.random.PRNGKey(1), iterations=iterations)
+    state = unbatch(result.final)
+    tree = state.aux.tree
+    assert int(state.evaluations) == iterations * 19 * small.horizon_steps
+    assert int(tree.num_nodes) == iterations * 9 + 1 == tree.capacity
+    check_tree(tree)
+    # Every expanded node has all nine children, and Save Best is the best node cost.
+    kids = np.sum(np.asarray(tree.children) >= 0, axis=1)
+    assert set(kids.tolist()) <= {0, 9} and np.sum(kids == 9) == iterations
+    assert float(state.best_cost) <= float(np.min(tree.cost))
+    assert np.all(np.diff(np.asarray(result.cost_history[0])) <= 0)
+
+
+def test_annealed_keep_and_theta_floor(small):
+    """anneal: the keep action multiplies theta by exp(-anneal / T); the floor bounds it."""
+    keep = ((1.0, 1.0),)
+    iterations = 10
+    plain = SBNC(num_samples=4, actions=keep, anneal=2.0)
+    tree = unbatch(plain.plan(small, key=jax.random.PRNGKey(0),
+                              iterations=iterations).final).aux.tree
+    theta = np.asarray(tree.data.theta)
+    np.testing.assert_allclose(theta, 0.3 * np.exp(-2.0 * np.arange(11) / iterations),
+                               rtol=1e-5)
+    floored = SBNC(num_samples=4, actions=((0.2, 1.0),), anneal=2.0, theta_floor=0.5)
+    tree = unbatch(floored.plan(small, key=jax.random.PRNGKey(0),
+                                iterations=iterations).final).aux.tree
+    assert float(np.min(tree.data.theta)) == pytest.approx(0.3 * 0.5 * np.exp(-2.0), rel=1e-5)
+
+
+def test_variance_reading_takes_the_square_root():
+    """noise_reading="variance": Sigma = theta diag(k/K)^psi, so std = sqrt(theta) ramp^(psi/2)."""
+    from sbnc.noise import noise_std
+
+    small_task = get_task("point_mass", num_knots=4, steps_per_knot=2)
+    planner = SBNC(num_samples=4, actions=((1.0, 1.0),), noise_reading="variance",
+                   noise_level=0.09, psi0=2.0)
+    state = planner.init(small_task, None, jax.random.PRNGKey(0), iterations=2)
+    proposal = planner.propose(state)
+    np.testing.assert_allclose(proposal.std[:, 0], noise_std(0.3, 1.0, 4), rtol=1e-6)

@@ -9,7 +9,6 @@ runs of one planner are one batched, jitted ``plan`` call.
 from __future__ import annotations
 
 import argparse
-import csv
 import sys
 import time
 from dataclasses import dataclass, replace
@@ -18,8 +17,10 @@ from typing import Any
 
 PLANNER_COLUMNS: dict[str, str] = {
     "dial": "DIAL", "mbd": "MBD", "mppi": "MPPI", "ps": "PS", "sbnc": "SBNC",
+    "sbnc-paper": "SBNC-paper",
 }
 NOMINAL_THETA0 = 0.3
+PAPER_THETAS = (0.075, 0.15, 0.3, 0.6, 1.2)
 
 
 @dataclass(frozen=True)
@@ -37,7 +38,7 @@ class Table1Config:
     """
 
     task: str = "cube"
-    thetas: tuple[float, ...] = (0.075, 0.15, 0.3, 0.6, 1.2)
+    thetas: tuple[float, ...] = PAPER_THETAS
     seeds: int = 5
     iterations: int = 100
     samples: int | None = None
@@ -104,7 +105,7 @@ def run_sweep(config: Table1Config, progress: bool = True,
         out["history"][name] = history.tolist()
         out["configs"][name] = planner.config_dict()
         out["dynamics_evaluations"] = int(result.dynamics_evaluations[0])
-        if name == "sbnc":
+        if name.startswith("sbnc") and "trace" not in out:
             from sbnc.trace import search_trace
 
             index = trace_theta * seeds
@@ -145,7 +146,7 @@ def write_outputs(out_dir: Path, config: Table1Config, raw: dict[str, Any],
     """Write table1.md/.csv, fig3.png, fig4_theta.png, fig4_psi.png and results.json."""
     import numpy as np
 
-    from sbnc.io import write_json
+    from sbnc.io import write_csv, write_json, write_text
     from sbnc.plotting import plot_cost_curves
 
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -153,10 +154,7 @@ def write_outputs(out_dir: Path, config: Table1Config, raw: dict[str, Any],
     written = []
 
     csv_path = out_dir / "table1.csv"
-    with csv_path.open("w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=["theta0", *cols, *[f"{c}_std" for c in cols]])
-        writer.writeheader()
-        writer.writerows(rows)
+    write_csv(csv_path, rows, ["theta0", *cols, *[f"{c}_std" for c in cols]])
     written.append(csv_path)
 
     md = [f"Cost-to-go after {config.iterations} calls with varying theta0 "
@@ -172,7 +170,7 @@ def write_outputs(out_dir: Path, config: Table1Config, raw: dict[str, Any],
             cells.append(f"**{cell}**" if row[c] == best else cell)
         md.append(f"| {label} | " + " | ".join(cells) + " |")
     md_path = out_dir / "table1.md"
-    md_path.write_text("\n".join(md) + "\n")
+    write_text(md_path, "\n".join(md) + "\n")
     written.append(md_path)
 
     thetas = list(config.thetas)

@@ -15,6 +15,8 @@ _REGISTRY: dict[str, str] = {
     "mbd": "sbnc.planners.mbd:MBD",
     "ps": "sbnc.planners.ps:PredictiveSampling",
     "sbnc": "sbnc.planners.sbnc:SBNC",
+    # Alg. 1 as printed (with the tuned UCB constant), whatever the tuned default becomes.
+    "sbnc-paper": "sbnc.planners.sbnc:SBNC",
 }
 
 PLANNER_NAMES: tuple[str, ...] = tuple(_REGISTRY)
@@ -32,14 +34,19 @@ def planner_class(name: str) -> type[Planner]:
     return getattr(importlib.import_module(module), cls)
 
 
-def make_planner(name: str, task: str | None = None, **overrides: Any) -> Planner:
+def make_planner(name: str, task: str | None = None, variant: str | None = None,
+                 **overrides: Any) -> Planner:
     """Build a planner with the tuned defaults for ``task`` (see ``defaults.py``).
 
     Args:
         name: one of :data:`PLANNER_NAMES`.
         task: task name whose tuned settings to use; None for the planner's defaults.
+        variant: a named setting of the planner, e.g. ``make_planner("sbnc", task,
+            variant="paper")`` is ``make_planner("sbnc-paper", task)``: Alg. 1 as printed.
         **overrides: constructor fields that replace the tuned values.
     """
+    if variant is not None:
+        name = f"{name}-{variant}"
     cls = planner_class(name)
     fields = {f.name for f in dataclasses.fields(cls)}
     settings = tuned_settings(task, name) if task is not None else {}

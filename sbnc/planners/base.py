@@ -138,7 +138,8 @@ def evaluate_candidates(
     Args:
         state: the planner state (its task, backend, s0 and params are used).
         x: the sequence to perturb, (K, m).
-        std: per-knot noise standard deviation, broadcastable to (K, m).
+        std: noise standard deviation, broadcastable to (N, K, m): per knot, or per
+            sample and knot (SBNC's batched expansion gives each child its own).
         key: PRNG key for the perturbations.
         num_samples: N.
 
@@ -148,7 +149,7 @@ def evaluate_candidates(
     """
     task = state.task
     eps = jax.random.normal(key, (num_samples, *x.shape), x.dtype)
-    samples = task.clip_controls(x + jnp.broadcast_to(std, x.shape) * eps)
+    samples = task.clip_controls(x + std * eps)
     candidates = jnp.concatenate([x[None], samples], axis=0)
     traj = state.backend.rollout(
         task, state.params, state.s0, task.knots_to_controls(candidates)

@@ -43,14 +43,19 @@ TUNED: dict[tuple[str, str], dict[str, Any]] = {
 # visits, so 100 expansions over 9 actions build a tree only 3 levels deep (3 SBPC steps
 # on any path). c = 0.01 follows the best path 5-7 levels deep and finds the point
 # mass's low-cost basin from theta0 = 0.3/8 in 7 of 10 seeds, against 0 of 10 with
-# c = 1 (tests/test_sbnc.py; docs/results.md).
+# c = 1 (tests/test_sbnc.py; docs/results.md). "sbnc-paper" is Alg. 1 as printed with
+# this constant; "sbnc" adds the search options chosen by the ablation
+# (benchmarks/sbnc_ablation.py, docs/results.md).
 SBNC_UCB_C = 0.01
+SBNC_TUNED_OPTIONS: dict[str, Any] = {}
 TUNED |= {
-    (task, "sbnc"): {
+    (task, variant): {
         "temperature": TUNED.get((task, "mppi"), {}).get("temperature", 0.1),
         "ucb_c": SBNC_UCB_C,
+        **(SBNC_TUNED_OPTIONS if variant == "sbnc" else {}),
     }
     for task in TASK_SAMPLES
+    for variant in ("sbnc", "sbnc-paper")
 }
 
 
