@@ -50,8 +50,16 @@ def skip_reason(task_name: str, backend_name: str, planner_name: str) -> str | N
     return None
 
 
-def bench(task_name: str, backend_name: str, planner_name: str, samples: int | None,
-          states: int, iterations: int, repeats: int, threads: int) -> dict:
+def bench(
+    task_name: str,
+    backend_name: str,
+    planner_name: str,
+    samples: int | None,
+    states: int,
+    iterations: int,
+    repeats: int,
+    threads: int,
+) -> dict:
     """Time one (task, backend, planner); returns a result row."""
     row = dict(task=task_name, backend=backend_name, planner=planner_name)
     reason = skip_reason(task_name, backend_name, planner_name)
@@ -65,8 +73,7 @@ def bench(task_name: str, backend_name: str, planner_name: str, samples: int | N
     keys = jax.random.split(jax.random.PRNGKey(1), repeats + 1)
 
     def run(key: jax.Array) -> jax.Array:
-        return planner.plan(task, s0, key=key, iterations=iterations,
-                            backend=backend).best_cost
+        return planner.plan(task, s0, key=key, iterations=iterations, backend=backend).best_cost
 
     start = time.perf_counter()
     jax.block_until_ready(run(keys[0]))
@@ -79,10 +86,15 @@ def bench(task_name: str, backend_name: str, planner_name: str, samples: int | N
         cpus.append(time.process_time() - cpu_start)
     per_iteration = statistics.median(walls) / iterations
     steps = states * (planner.num_samples + 1) * task.horizon_steps
-    return {**row, "samples": planner.num_samples, "states": states,
-            "first_plan_s": first, "iteration_s": per_iteration,
-            "iteration_cpu_s": statistics.median(cpus) / iterations,
-            "steps_per_s": steps / per_iteration}
+    return {
+        **row,
+        "samples": planner.num_samples,
+        "states": states,
+        "first_plan_s": first,
+        "iteration_s": per_iteration,
+        "iteration_cpu_s": statistics.median(cpus) / iterations,
+        "steps_per_s": steps / per_iteration,
+    }
 
 
 def verdicts(rows: list[dict]) -> list[str]:
@@ -94,60 +106,90 @@ def verdicts(rows: list[dict]) -> list[str]:
         if c and mjx:
             speedup = mjx["iteration_s"] / c["iteration_s"]
             ok = "met" if speedup >= CRANE_SPEEDUP_TARGET else "MISSED"
-            lines.append(f"crane {planner}: C is {speedup:.2f}x faster per iteration than MJX "
-                         f"(target >= {CRANE_SPEEDUP_TARGET}x: {ok})")
+            lines.append(
+                f"crane {planner}: C is {speedup:.2f}x faster per iteration than MJX "
+                f"(target >= {CRANE_SPEEDUP_TARGET}x: {ok})"
+            )
         cube = by_key.get(("cube", "c", planner))
         if cube:
             ok = "met" if cube["first_plan_s"] < CUBE_FIRST_PLAN_TARGET_S else "MISSED"
-            lines.append(f"cube {planner}: first plan {cube['first_plan_s']:.1f} s with C "
-                         f"(target < {CUBE_FIRST_PLAN_TARGET_S:.0f} s: {ok})")
+            lines.append(
+                f"cube {planner}: first plan {cube['first_plan_s']:.1f} s with C "
+                f"(target < {CUBE_FIRST_PLAN_TARGET_S:.0f} s: {ok})"
+            )
     return lines
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--tasks", nargs="+", default=["crane", "cube"],
-                        choices=["crane", "cube", "pendulum", "point_mass"])
+    parser.add_argument(
+        "--tasks",
+        nargs="+",
+        default=["crane", "cube"],
+        choices=["crane", "cube", "pendulum", "point_mass"],
+    )
     parser.add_argument("--backends", nargs="+", default=list(BACKENDS), choices=BACKENDS)
-    parser.add_argument("--planners", nargs="+", default=list(PLANNERS),
-                        help="planner names (default: mppi sbnc)")
-    parser.add_argument("--samples", type=int, default=None,
-                        help="N per iteration (default: the task's tuned N)")
-    parser.add_argument("--states", type=int, default=1,
-                        help="initial states planned in one vmapped call")
+    parser.add_argument(
+        "--planners", nargs="+", default=list(PLANNERS), help="planner names (default: mppi sbnc)"
+    )
+    parser.add_argument(
+        "--samples", type=int, default=None, help="N per iteration (default: the task's tuned N)"
+    )
+    parser.add_argument(
+        "--states", type=int, default=1, help="initial states planned in one vmapped call"
+    )
     parser.add_argument("--iterations", type=int, default=10, help="iterations per timed plan")
     parser.add_argument("--repeats", type=int, default=5, help="timed plans after the first")
-    parser.add_argument("--threads", type=int, default=os.cpu_count() or 1,
-                        help="worker threads of the C backend")
+    parser.add_argument(
+        "--threads", type=int, default=os.cpu_count() or 1, help="worker threads of the C backend"
+    )
     parser.add_argument("--json", default=None, help="write the rows and metadata here")
     args = parser.parse_args()
 
-    meta = host_metadata(threads=args.threads, iterations=args.iterations,
-                         repeats=args.repeats, states=args.states,
-                         load_average_start=os.getloadavg())
+    meta = host_metadata(
+        threads=args.threads,
+        iterations=args.iterations,
+        repeats=args.repeats,
+        states=args.states,
+        load_average_start=os.getloadavg(),
+    )
     print(json.dumps(meta))
-    print(f"{'task':<6} {'backend':<7} {'planner':<7} {'N':>5} {'first plan s':>12} "
-          f"{'ms/iter':>9} {'cpu ms/iter':>11} {'steps/s':>9}")
+    print(
+        f"{'task':<6} {'backend':<7} {'planner':<7} {'N':>5} {'first plan s':>12} "
+        f"{'ms/iter':>9} {'cpu ms/iter':>11} {'steps/s':>9}"
+    )
     rows = []
     for task_name in args.tasks:
         for planner_name in args.planners:
             for backend_name in args.backends:
-                row = bench(task_name, backend_name, planner_name, args.samples, args.states,
-                            args.iterations, args.repeats, args.threads)
+                row = bench(
+                    task_name,
+                    backend_name,
+                    planner_name,
+                    args.samples,
+                    args.states,
+                    args.iterations,
+                    args.repeats,
+                    args.threads,
+                )
                 rows.append(row)
                 head = f"{task_name:<6} {backend_name:<7} {planner_name:<7}"
                 if "skipped" in row:
                     print(f"{head} {row['skipped']}", flush=True)
                 else:
-                    print(f"{head} {row['samples']:>5} {row['first_plan_s']:>12.1f} "
-                          f"{1e3 * row['iteration_s']:>9.1f} "
-                          f"{1e3 * row['iteration_cpu_s']:>11.1f} {row['steps_per_s']:>9.3g}",
-                          flush=True)
+                    print(
+                        f"{head} {row['samples']:>5} {row['first_plan_s']:>12.1f} "
+                        f"{1e3 * row['iteration_s']:>9.1f} "
+                        f"{1e3 * row['iteration_cpu_s']:>11.1f} {row['steps_per_s']:>9.3g}",
+                        flush=True,
+                    )
     meta["load_average_end"] = os.getloadavg()
     checks = verdicts(rows)
     print("\n".join(checks))
-    print(f"load average (1, 5, 15 min): start {meta['load_average_start']}, "
-          f"end {meta['load_average_end']}")
+    print(
+        f"load average (1, 5, 15 min): start {meta['load_average_start']}, "
+        f"end {meta['load_average_end']}"
+    )
     if args.json:
         write_json(args.json, dict(meta=meta, rows=rows, checks=checks))
 

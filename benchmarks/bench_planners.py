@@ -31,32 +31,59 @@ def timed(fn, repeats: int) -> tuple[float, float]:
     return first, statistics.median(runs)
 
 
-def bench_task(task_name: str, samples: int, planners: list[str], iterations: int,
-               repeats: int, backend_name: str) -> list[dict]:
+def bench_task(
+    task_name: str,
+    samples: int,
+    planners: list[str],
+    iterations: int,
+    repeats: int,
+    backend_name: str,
+) -> list[dict]:
     task = get_task(task_name)
     backend = get_backend(backend_name)
     steps = (samples + 1) * task.horizon_steps
-    controls = jnp.broadcast_to(task.knots_to_controls(task.nominal_controls()),
-                                (samples + 1, task.horizon_steps, task.nu))
-    rollout = jax.jit(lambda c: backend.rollout(task, task.nominal_params(),
-                                                task.initial_state(), c).qpos)
+    controls = jnp.broadcast_to(
+        task.knots_to_controls(task.nominal_controls()), (samples + 1, task.horizon_steps, task.nu)
+    )
+    rollout = jax.jit(
+        lambda c: backend.rollout(task, task.nominal_params(), task.initial_state(), c).qpos
+    )
     compile_s, rollout_s = timed(lambda: rollout(controls), repeats)
-    rows = [dict(task=task_name, backend=backend_name, samples=samples, planner="rollout",
-                 compile_s=compile_s, iteration_s=rollout_s, steps_per_s=steps / rollout_s,
-                 ratio=1.0)]
+    rows = [
+        dict(
+            task=task_name,
+            backend=backend_name,
+            samples=samples,
+            planner="rollout",
+            compile_s=compile_s,
+            iteration_s=rollout_s,
+            steps_per_s=steps / rollout_s,
+            ratio=1.0,
+        )
+    ]
     for name in planners:
         planner = make_planner(name, task_name, num_samples=samples)
         keys = iter(jax.random.split(jax.random.PRNGKey(0), repeats + 1))
 
         def run(planner=planner, keys=keys):
-            return planner.plan(task, key=next(keys), iterations=iterations,
-                                backend=backend).best_cost
+            return planner.plan(
+                task, key=next(keys), iterations=iterations, backend=backend
+            ).best_cost
 
         first, total = timed(run, repeats)
         per_iter = total / iterations
-        rows.append(dict(task=task_name, backend=backend_name, samples=samples, planner=name,
-                         compile_s=first - total, iteration_s=per_iter,
-                         steps_per_s=steps / per_iter, ratio=per_iter / rollout_s))
+        rows.append(
+            dict(
+                task=task_name,
+                backend=backend_name,
+                samples=samples,
+                planner=name,
+                compile_s=first - total,
+                iteration_s=per_iter,
+                steps_per_s=steps / per_iter,
+                ratio=per_iter / rollout_s,
+            )
+        )
     return rows
 
 
@@ -64,8 +91,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--tasks", nargs="+", default=["crane"])
     parser.add_argument("--samples", nargs="+", type=int, default=[128, 1024])
-    parser.add_argument("--planners", nargs="+", default=list(PLANNER_NAMES),
-                        choices=PLANNER_NAMES)
+    parser.add_argument("--planners", nargs="+", default=list(PLANNER_NAMES), choices=PLANNER_NAMES)
     parser.add_argument("--iterations", type=int, default=10, help="iterations per timed plan")
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--backend", default="mjx", choices=BACKEND_NAMES)
@@ -74,17 +100,23 @@ def main() -> None:
 
     meta = host_metadata(iterations=args.iterations, repeats=args.repeats)
     print(json.dumps(meta))
-    print(f"{'task':<8} {'N':>5} {'planner':<8} {'compile s':>9} {'ms/iter':>9} "
-          f"{'steps/s':>10} {'x rollout':>9}")
+    print(
+        f"{'task':<8} {'N':>5} {'planner':<8} {'compile s':>9} {'ms/iter':>9} "
+        f"{'steps/s':>10} {'x rollout':>9}"
+    )
     rows = []
     for task_name in args.tasks:
         for n in args.samples:
-            for row in bench_task(task_name, n, args.planners, args.iterations, args.repeats,
-                                  args.backend):
+            for row in bench_task(
+                task_name, n, args.planners, args.iterations, args.repeats, args.backend
+            ):
                 rows.append(row)
-                print(f"{row['task']:<8} {row['samples']:>5} {row['planner']:<8} "
-                      f"{row['compile_s']:>9.1f} {1e3 * row['iteration_s']:>9.2f} "
-                      f"{row['steps_per_s']:>10.3g} {row['ratio']:>9.2f}", flush=True)
+                print(
+                    f"{row['task']:<8} {row['samples']:>5} {row['planner']:<8} "
+                    f"{row['compile_s']:>9.1f} {1e3 * row['iteration_s']:>9.2f} "
+                    f"{row['steps_per_s']:>10.3g} {row['ratio']:>9.2f}",
+                    flush=True,
+                )
     if args.json:
         write_json(args.json, dict(meta=meta, rows=rows))
 

@@ -27,8 +27,8 @@ from common import call_times, host_metadata
 from learning.dataset import plan_states
 from learning.prior import Prior
 from learning.train import fit, make_optimizer
-from sbnc.backends import BACKEND_NAMES, default_backend, get_backend
 from sbnc.argtypes import positive_int
+from sbnc.backends import BACKEND_NAMES, default_backend, get_backend
 from sbnc.io import write_json
 from sbnc.planners import PLANNER_NAMES, make_planner
 from sbnc.tasks import TASK_NAMES, get_task
@@ -43,20 +43,40 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--task", default="crane", choices=TASK_NAMES)
     parser.add_argument("--planner", default="sbnc", choices=PLANNER_NAMES)
-    parser.add_argument("--states", type=positive_int, default=256,
-                        help="states B planned per timed call")
-    parser.add_argument("--batch-size", type=positive_int, default=256,
-                        help="states per jitted plan call")
-    parser.add_argument("--iterations", type=positive_int, default=100,
-                        help="planner iterations T per state")
-    parser.add_argument("--samples", type=positive_int, default=None,
-                        help="planner samples N (the task's tuned value if omitted)")
-    parser.add_argument("--backend", default=None, choices=BACKEND_NAMES,
-                        help="rollout backend (the planners' default if omitted)")
-    parser.add_argument("--hidden", type=positive_int, nargs="+", default=[256, 256],
-                        help="hidden layer widths of the prior")
-    parser.add_argument("--train-samples", type=positive_int, default=16384,
-                        help="training set size (planned pairs, replicated)")
+    parser.add_argument(
+        "--states", type=positive_int, default=256, help="states B planned per timed call"
+    )
+    parser.add_argument(
+        "--batch-size", type=positive_int, default=256, help="states per jitted plan call"
+    )
+    parser.add_argument(
+        "--iterations", type=positive_int, default=100, help="planner iterations T per state"
+    )
+    parser.add_argument(
+        "--samples",
+        type=positive_int,
+        default=None,
+        help="planner samples N (the task's tuned value if omitted)",
+    )
+    parser.add_argument(
+        "--backend",
+        default=None,
+        choices=BACKEND_NAMES,
+        help="rollout backend (the planners' default if omitted)",
+    )
+    parser.add_argument(
+        "--hidden",
+        type=positive_int,
+        nargs="+",
+        default=[256, 256],
+        help="hidden layer widths of the prior",
+    )
+    parser.add_argument(
+        "--train-samples",
+        type=positive_int,
+        default=16384,
+        help="training set size (planned pairs, replicated)",
+    )
     parser.add_argument("--train-batch-size", type=positive_int, default=256)
     parser.add_argument("--epochs", type=positive_int, default=5, help="epochs per timed fit")
     parser.add_argument("--device", default=None, help="torch device (cuda if available)")
@@ -73,8 +93,16 @@ def main() -> None:
     s0 = task.sample_initial_states(jax.random.PRNGKey(0), args.states)
 
     def generate(seed: int = 0):
-        return plan_states(planner, task, prior, s0, jax.random.PRNGKey(seed), args.iterations,
-                           args.batch_size, backend=backend)
+        return plan_states(
+            planner,
+            task,
+            prior,
+            s0,
+            jax.random.PRNGKey(seed),
+            args.iterations,
+            args.batch_size,
+            backend=backend,
+        )
 
     start = time.perf_counter()
     plans = generate()
@@ -90,9 +118,16 @@ def main() -> None:
 
     def train():
         # patience > epochs: every timed fit runs all its epochs.
-        fit(prior.net, optimizer, (states, targets), (states[:256], targets[:256]),
-            torch.Generator().manual_seed(0), max_epochs=args.epochs,
-            batch_size=args.train_batch_size, patience=args.epochs + 1)
+        fit(
+            prior.net,
+            optimizer,
+            (states, targets),
+            (states[:256], targets[:256]),
+            torch.Generator().manual_seed(0),
+            max_epochs=args.epochs,
+            batch_size=args.train_batch_size,
+            patience=args.epochs + 1,
+        )
         if device.type == "cuda":
             torch.cuda.synchronize(device)
 
@@ -100,20 +135,36 @@ def main() -> None:
     train_s = median_seconds(train, args.repeats)
 
     result = dict(
-        task=args.task, planner=args.planner, backend=backend.name, states=args.states,
-        batch_size=args.batch_size, iterations=args.iterations, samples=planner.num_samples,
-        first_call_s=first_s, generate_s=plan_s, planned_states_per_s=args.states / plan_s,
-        sim_steps_per_s=steps / plan_s, train_samples=args.train_samples, epochs=args.epochs,
-        train_s=train_s, train_samples_per_s=args.train_samples * args.epochs / train_s,
-        torch_device=str(device), torch=torch.__version__, repeats=args.repeats,
+        task=args.task,
+        planner=args.planner,
+        backend=backend.name,
+        states=args.states,
+        batch_size=args.batch_size,
+        iterations=args.iterations,
+        samples=planner.num_samples,
+        first_call_s=first_s,
+        generate_s=plan_s,
+        planned_states_per_s=args.states / plan_s,
+        sim_steps_per_s=steps / plan_s,
+        train_samples=args.train_samples,
+        epochs=args.epochs,
+        train_s=train_s,
+        train_samples_per_s=args.train_samples * args.epochs / train_s,
+        torch_device=str(device),
+        torch=torch.__version__,
+        repeats=args.repeats,
         **host_metadata(),
     )
-    print(f"{args.planner} on {args.task} ({backend.name}, {result['device']}): "
-          f"{args.states} states x {args.iterations} iterations x N={planner.num_samples} in "
-          f"{plan_s:.2f} s = {result['planned_states_per_s']:.3g} planned states/s "
-          f"({result['sim_steps_per_s']:.3g} sim steps/s; first call {first_s:.1f} s)")
-    print(f"training ({device}): {args.train_samples} samples x {args.epochs} epochs in "
-          f"{train_s:.2f} s = {result['train_samples_per_s']:.3g} samples/s")
+    print(
+        f"{args.planner} on {args.task} ({backend.name}, {result['device']}): "
+        f"{args.states} states x {args.iterations} iterations x N={planner.num_samples} in "
+        f"{plan_s:.2f} s = {result['planned_states_per_s']:.3g} planned states/s "
+        f"({result['sim_steps_per_s']:.3g} sim steps/s; first call {first_s:.1f} s)"
+    )
+    print(
+        f"training ({device}): {args.train_samples} samples x {args.epochs} epochs in "
+        f"{train_s:.2f} s = {result['train_samples_per_s']:.3g} samples/s"
+    )
     if args.json:
         write_json(args.json, result)
 

@@ -36,6 +36,12 @@ def first_call_then_repeats(fn: Callable[[], Any], repeats: int) -> tuple[float,
 def host_metadata(**extra: Any) -> dict[str, Any]:
     """Where a benchmark ran: JAX device and platform, cores, machine, JAX, commit; + ``extra``."""
     device = jax.devices()[0]
-    return dict(device=getattr(device, "device_kind", device.platform), platform=device.platform,
-                cpu_count=os.cpu_count(), machine=platform.machine(), jax=jax.__version__,
-                commit=git_commit(), **extra)
+    return dict(
+        device=getattr(device, "device_kind", device.platform),
+        platform=device.platform,
+        cpu_count=os.cpu_count(),
+        machine=platform.machine(),
+        jax=jax.__version__,
+        commit=git_commit(),
+        **extra,
+    )

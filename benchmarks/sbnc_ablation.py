@@ -35,15 +35,26 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "pw_max": {"backup": "max", "widening": (1.0, 0.5), "actions": KEEP_FIRST_ACTIONS},
     "anneal_fpu_max": {**FPU, "backup": "max", "anneal": 3.0},
     "anneal_floor_fpu_max": {**FPU, "backup": "max", "anneal": 3.0, "theta_floor": 0.5},
-    "fine_anneal_fpu_max": {**FPU, "backup": "max", "anneal": 3.0,
-                            "actions": FINE_KEEP_FIRST_ACTIONS},
-    "variance_anneal_fpu_max": {**FPU, "backup": "max", "anneal": 3.0,
-                                "noise_reading": "variance"},
+    "fine_anneal_fpu_max": {
+        **FPU,
+        "backup": "max",
+        "anneal": 3.0,
+        "actions": FINE_KEEP_FIRST_ACTIONS,
+    },
+    "variance_anneal_fpu_max": {**FPU, "backup": "max", "anneal": 3.0, "noise_reading": "variance"},
     "batched_max": {"expansion": "batched", "backup": "max", "actions": KEEP_FIRST_ACTIONS},
-    "batched_max_anneal": {"expansion": "batched", "backup": "max", "anneal": 3.0,
-                           "actions": KEEP_FIRST_ACTIONS},
-    "batched_max_anneal_fine": {"expansion": "batched", "backup": "max", "anneal": 3.0,
-                                "actions": FINE_KEEP_FIRST_ACTIONS},
+    "batched_max_anneal": {
+        "expansion": "batched",
+        "backup": "max",
+        "anneal": 3.0,
+        "actions": KEEP_FIRST_ACTIONS,
+    },
+    "batched_max_anneal_fine": {
+        "expansion": "batched",
+        "backup": "max",
+        "anneal": 3.0,
+        "actions": FINE_KEEP_FIRST_ACTIONS,
+    },
 }
 
 
@@ -61,28 +72,50 @@ def main() -> None:
 
     rows = []
     for task in args.tasks:
-        config = Table1Config(task=task, thetas=tuple(args.thetas), seeds=args.seeds,
-                              iterations=args.iterations, samples=args.samples,
-                              planners=("sbnc-paper",), backend=args.backend)
-        print(f"{task}: {'variant':<26} " + " ".join(f"{t:>8g}" for t in args.thetas)
-              + f" {'average':>8} {'spread':>8} {'depth':>5} {'s':>6}")
+        config = Table1Config(
+            task=task,
+            thetas=tuple(args.thetas),
+            seeds=args.seeds,
+            iterations=args.iterations,
+            samples=args.samples,
+            planners=("sbnc-paper",),
+            backend=args.backend,
+        )
+        print(
+            f"{task}: {'variant':<26} "
+            + " ".join(f"{t:>8g}" for t in args.thetas)
+            + f" {'average':>8} {'spread':>8} {'depth':>5} {'s':>6}"
+        )
         for name in args.variants:
             start = time.perf_counter()
             raw = run_sweep(config, progress=False, overrides={"sbnc-paper": VARIANTS[name]})
             wall = time.perf_counter() - start
             means = np.asarray(raw["final"]["sbnc-paper"]).mean(axis=1)
             depth = max(node["depth"] for node in raw["trace"]["nodes"])
-            row = dict(task=task, variant=name, fields=VARIANTS[name], thetas=args.thetas,
-                       means=means.tolist(), average=float(means.mean()),
-                       spread=float(means.std()), trace_max_depth=depth, wall_s=wall,
-                       final=raw["final"]["sbnc-paper"])
+            row = dict(
+                task=task,
+                variant=name,
+                fields=VARIANTS[name],
+                thetas=args.thetas,
+                means=means.tolist(),
+                average=float(means.mean()),
+                spread=float(means.std()),
+                trace_max_depth=depth,
+                wall_s=wall,
+                final=raw["final"]["sbnc-paper"],
+            )
             rows.append(row)
-            print(f"{task}: {name:<26} " + " ".join(f"{m:>8.4g}" for m in means)
-                  + f" {row['average']:>8.4g} {row['spread']:>8.3g} {depth:>5d} {wall:>6.0f}",
-                  flush=True)
+            print(
+                f"{task}: {name:<26} "
+                + " ".join(f"{m:>8.4g}" for m in means)
+                + f" {row['average']:>8.4g} {row['spread']:>8.3g} {depth:>5d} {wall:>6.0f}",
+                flush=True,
+            )
             if args.json:
-                write_json(args.json, dict(host_metadata(), command="sbnc_ablation",
-                                           args=vars(args), rows=rows))
+                write_json(
+                    args.json,
+                    dict(host_metadata(), command="sbnc_ablation", args=vars(args), rows=rows),
+                )
 
 
 if __name__ == "__main__":

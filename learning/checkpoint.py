@@ -152,8 +152,15 @@ def check_compatible(checkpoint: dict[str, Any], path: str | Path, task: Task) -
         path: its file, for the message.
         task: the task whose name, state size, K and m must match.
     """
-    check_fits(task, checkpoint["task"], checkpoint["state_dim"], checkpoint["num_knots"],
-               checkpoint["nu"], source=f"checkpoint {path}", error=CheckpointMismatchError)
+    check_fits(
+        task,
+        checkpoint["task"],
+        checkpoint["state_dim"],
+        checkpoint["num_knots"],
+        checkpoint["nu"],
+        source=f"checkpoint {path}",
+        error=CheckpointMismatchError,
+    )
 
 
 def prior_from_checkpoint(
@@ -164,8 +171,9 @@ def prior_from_checkpoint(
     Raises:
         CheckpointError: if the stored weights do not fit the stored sizes.
     """
-    net = PriorNet(checkpoint["state_dim"], checkpoint["num_knots"], checkpoint["nu"],
-                   checkpoint["hidden"])
+    net = PriorNet(
+        checkpoint["state_dim"], checkpoint["num_knots"], checkpoint["nu"], checkpoint["hidden"]
+    )
     try:
         net.load_state_dict(checkpoint["model"])
     except (RuntimeError, KeyError, TypeError) as err:

@@ -48,41 +48,83 @@ def add_selfplay_parser(sub: argparse._SubParsersAction) -> None:
         "value.",
     )
     p.add_argument("--task", default="crane", choices=TASK_NAMES, help="task name (crane)")
-    p.add_argument("--preset", default="quick", choices=tuple(PRESETS),
-                   help="quick: 2 CPU cores, < 10 min; paper: one GPU, N_D = 1024, N_l = 5")
+    p.add_argument(
+        "--preset",
+        default="quick",
+        choices=tuple(PRESETS),
+        help="quick: 2 CPU cores, < 10 min; paper: one GPU, N_D = 1024, N_l = 5",
+    )
     p.add_argument("--out", required=True, help="run folder, e.g. runs/crane")
-    p.add_argument("--resume", action="store_true",
-                   help="continue the run in --out from its latest checkpoint (starts fresh "
-                   "if it has none); the configuration must match, except --iterations")
-    p.add_argument("--iterations", type=positive_int, default=None,
-                   help="learning iterations N_l")
-    p.add_argument("--states", type=positive_int, default=None,
-                   help="states N_D planned per learning iteration")
-    p.add_argument("--planner-iterations", type=positive_int, default=None,
-                   help="SBPC iterations T per planned state")
-    p.add_argument("--planner", default=None, choices=PLANNER_NAMES,
-                   help="the planner pi_SBPC (sbnc)")
+    p.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue the run in --out from its latest checkpoint (starts fresh "
+        "if it has none); the configuration must match, except --iterations",
+    )
+    p.add_argument("--iterations", type=positive_int, default=None, help="learning iterations N_l")
+    p.add_argument(
+        "--states",
+        type=positive_int,
+        default=None,
+        help="states N_D planned per learning iteration",
+    )
+    p.add_argument(
+        "--planner-iterations",
+        type=positive_int,
+        default=None,
+        help="SBPC iterations T per planned state",
+    )
+    p.add_argument(
+        "--planner", default=None, choices=PLANNER_NAMES, help="the planner pi_SBPC (sbnc)"
+    )
     p.add_argument("--samples", type=positive_int, default=None, help="planner samples N")
-    p.add_argument("--theta0", type=positive_float, default=None,
-                   help="the planner's initial noise level (its tuned value if omitted)")
-    p.add_argument("--batch-size", type=positive_int, default=None,
-                   help="states per jitted plan call")
-    p.add_argument("--eval-states", type=positive_int, default=None,
-                   help="held-out states of the evaluation")
-    p.add_argument("--epochs", type=positive_int, default=None,
-                   help="most training epochs per learning iteration")
-    p.add_argument("--aggregate", default=None, action=argparse.BooleanOptionalAction,
-                   help="train on every dataset so far (default) or on the newest only")
+    p.add_argument(
+        "--theta0",
+        type=positive_float,
+        default=None,
+        help="the planner's initial noise level (its tuned value if omitted)",
+    )
+    p.add_argument(
+        "--batch-size", type=positive_int, default=None, help="states per jitted plan call"
+    )
+    p.add_argument(
+        "--eval-states", type=positive_int, default=None, help="held-out states of the evaluation"
+    )
+    p.add_argument(
+        "--epochs",
+        type=positive_int,
+        default=None,
+        help="most training epochs per learning iteration",
+    )
+    p.add_argument(
+        "--aggregate",
+        default=None,
+        action=argparse.BooleanOptionalAction,
+        help="train on every dataset so far (default) or on the newest only",
+    )
     p.add_argument("--seed", type=int, default=None, help="seed (>= 0) of every random stream")
-    p.add_argument("--backend", default=None, choices=BACKEND_NAMES,
-                   help="rollout backend (the planners' default if omitted)")
-    p.add_argument("--ddp", default=None, action=argparse.BooleanOptionalAction,
-                   help="train the prior with DDP over every GPU when several are visible "
-                   "(default) or on one device")
-    p.add_argument("--device", default=None,
-                   help="torch device of the prior (cuda if available, else cpu)")
-    p.add_argument("--json", dest="json_path", default=None,
-                   help="also write the run summary (config, metrics per iteration) here")
+    p.add_argument(
+        "--backend",
+        default=None,
+        choices=BACKEND_NAMES,
+        help="rollout backend (the planners' default if omitted)",
+    )
+    p.add_argument(
+        "--ddp",
+        default=None,
+        action=argparse.BooleanOptionalAction,
+        help="train the prior with DDP over every GPU when several are visible "
+        "(default) or on one device",
+    )
+    p.add_argument(
+        "--device", default=None, help="torch device of the prior (cuda if available, else cpu)"
+    )
+    p.add_argument(
+        "--json",
+        dest="json_path",
+        default=None,
+        help="also write the run summary (config, metrics per iteration) here",
+    )
     p.set_defaults(func=run_selfplay_command)
 
 
@@ -94,7 +136,8 @@ def run_selfplay_command(args: argparse.Namespace) -> int:
     from sbnc.provenance import device_description
 
     overrides: dict[str, Any] = {
-        field: getattr(args, option) for option, field in _OVERRIDES.items()
+        field: getattr(args, option)
+        for option, field in _OVERRIDES.items()
         if getattr(args, option) is not None
     }
     config = preset(args.preset, **overrides)
@@ -102,14 +145,24 @@ def run_selfplay_command(args: argparse.Namespace) -> int:
     summary = run_selfplay(config, args.out, resume=args.resume, device=args.device)
     wall = time.perf_counter() - start
     first, last = summary["history"][0], summary["history"][-1]
-    print(f"selfplay {config.task}: {len(summary['history']) - 1} learning iterations in "
-          f"{args.out}; held-out prior cost {first['heldout/prior_cost']:.4g} -> "
-          f"{last['heldout/prior_cost']:.4g}, iterations to threshold "
-          f"{first['heldout/iterations_to_threshold']:.3g} -> "
-          f"{last['heldout/iterations_to_threshold']:.3g}; best iteration "
-          f"{summary['best_iteration']}; {wall:.1f} s")
+    print(
+        f"selfplay {config.task}: {len(summary['history']) - 1} learning iterations in "
+        f"{args.out}; held-out prior cost {first['heldout/prior_cost']:.4g} -> "
+        f"{last['heldout/prior_cost']:.4g}, iterations to threshold "
+        f"{first['heldout/iterations_to_threshold']:.3g} -> "
+        f"{last['heldout/iterations_to_threshold']:.3g}; best iteration "
+        f"{summary['best_iteration']}; {wall:.1f} s"
+    )
     if args.json_path:
-        write_json(args.json_path, {**summary, "wall_s": wall, "device": device_description(),
-                                    "preset": args.preset, "out": str(args.out)})
+        write_json(
+            args.json_path,
+            {
+                **summary,
+                "wall_s": wall,
+                "device": device_description(),
+                "preset": args.preset,
+                "out": str(args.out),
+            },
+        )
         print(f"wrote {args.json_path}")
     return 0

@@ -67,18 +67,28 @@ class SelfPlayConfig:
         if self.task not in TASK_NAMES:
             raise ValueError(f"unknown task {self.task!r}; choose one of: {', '.join(TASK_NAMES)}")
         if self.planner not in PLANNER_NAMES:
-            raise ValueError(f"unknown planner {self.planner!r}; choose one of: "
-                             f"{', '.join(PLANNER_NAMES)}")
-        for name in ("planner_iterations", "learning_iterations", "batch_size", "eval_states",
-                     "max_epochs", "train_batch_size", "patience"):
+            raise ValueError(
+                f"unknown planner {self.planner!r}; choose one of: {', '.join(PLANNER_NAMES)}"
+            )
+        for name in (
+            "planner_iterations",
+            "learning_iterations",
+            "batch_size",
+            "eval_states",
+            "max_epochs",
+            "train_batch_size",
+            "patience",
+        ):
             value = getattr(self, name)
             if not (isinstance(value, int) and value >= 1):
                 raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
         if self.num_samples is not None and not self.num_samples >= 1:
             raise ValueError(f"num_samples must be >= 1, got {self.num_samples}")
         if not self.states_per_iteration >= 2:
-            raise ValueError("states_per_iteration must be >= 2 (a training and a validation "
-                             f"sample), got {self.states_per_iteration}")
+            raise ValueError(
+                "states_per_iteration must be >= 2 (a training and a validation "
+                f"sample), got {self.states_per_iteration}"
+            )
         if not 0.0 < self.val_fraction < 1.0:
             raise ValueError(f"val_fraction must be in (0, 1), got {self.val_fraction}")
         if not self.learning_rate > 0:
@@ -97,16 +107,30 @@ PRESETS: dict[str, SelfPlayConfig] = {
     # Two CPU cores, well under 10 minutes end to end on the crane: few samples, iterations
     # and states.
     "quick": SelfPlayConfig(
-        num_samples=16, planner_iterations=20, learning_iterations=4, states_per_iteration=128,
-        batch_size=32, eval_states=32, hidden=(64, 64), max_epochs=300, train_batch_size=32,
+        num_samples=16,
+        planner_iterations=20,
+        learning_iterations=4,
+        states_per_iteration=128,
+        batch_size=32,
+        eval_states=32,
+        hidden=(64, 64),
+        max_epochs=300,
+        train_batch_size=32,
         patience=30,
     ),
     # One GPU, minutes end to end (docs/results.md): 100 SBNC steps of N = 64 per state,
     # 1024 states per learning iteration (aggregated), N_l = 5.
     "paper": SelfPlayConfig(
-        num_samples=64, planner_iterations=100, learning_iterations=5,
-        states_per_iteration=1024, batch_size=1024, eval_states=256, hidden=(256, 256),
-        max_epochs=300, train_batch_size=256, patience=30,
+        num_samples=64,
+        planner_iterations=100,
+        learning_iterations=5,
+        states_per_iteration=1024,
+        batch_size=1024,
+        eval_states=256,
+        hidden=(256, 256),
+        max_epochs=300,
+        train_batch_size=256,
+        patience=30,
     ),
 }
 

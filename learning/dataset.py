@@ -81,11 +81,22 @@ def plan_states(
         positions = np.arange(start, start + batch_size)
         idx = jnp.asarray(np.where(positions < total, positions, start))
         chunk = jax.tree.map(lambda a, idx=idx: a[idx], s0)
-        result = planner.plan(task, chunk, warm_start(prior, task, chunk), iterations=iterations,
-                              backend=backend, keys=keys[idx], devices=devices)
+        result = planner.plan(
+            task,
+            chunk,
+            warm_start(prior, task, chunk),
+            iterations=iterations,
+            backend=backend,
+            keys=keys[idx],
+            devices=devices,
+        )
         keep = min(batch_size, total - start)
-        outputs.append(jax.tree.map(lambda a, keep=keep: np.asarray(a[:keep]),
-                                    (result.best_x, result.best_cost, result.cost_history)))
+        outputs.append(
+            jax.tree.map(
+                lambda a, keep=keep: np.asarray(a[:keep]),
+                (result.best_x, result.best_cost, result.cost_history),
+            )
+        )
     return Plans(*(np.concatenate(parts) for parts in zip(*outputs, strict=True)))
 
 

@@ -156,8 +156,11 @@ def check_fits(
         raise error(f"{source} is for task {prior_task!r}, not {task.name!r}")
     problems = [
         f"{field} {have} (prior) vs {want} (task)"
-        for field, have, want in (("state_dim", state_dim, task.state_dim),
-                                  ("num_knots", num_knots, task.num_knots), ("nu", nu, task.nu))
+        for field, have, want in (
+            ("state_dim", state_dim, task.state_dim),
+            ("num_knots", num_knots, task.num_knots),
+            ("nu", nu, task.nu),
+        )
         if have != want
     ]
     if problems:

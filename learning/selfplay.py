@@ -89,8 +89,7 @@ def iterations_to_threshold(cost_history: np.ndarray, threshold: np.ndarray) -> 
         (B,) integers; T + 1 for a state that never reaches its threshold.
     """
     reached = cost_history <= threshold[:, None]
-    return np.where(reached.any(axis=1), np.argmax(reached, axis=1) + 1,
-                    cost_history.shape[1] + 1)
+    return np.where(reached.any(axis=1), np.argmax(reached, axis=1) + 1, cost_history.shape[1] + 1)
 
 
 # ---------------------------------------------------------------------------
@@ -110,14 +109,18 @@ def _dataset_path(out: Path, iteration: int) -> Path:
     return out / "datasets" / f"dataset_{iteration:03d}.npz"
 
 
-def _check_resumable(checkpoint: dict[str, Any], path: Path, task: Task,
-                     config: SelfPlayConfig) -> None:
+def _check_resumable(
+    checkpoint: dict[str, Any], path: Path, task: Task, config: SelfPlayConfig
+) -> None:
     """Raise CheckpointMismatchError unless ``config`` continues the stored run."""
     check_compatible(checkpoint, path, task)
     stored, now = checkpoint.get("config", {}), config.to_dict()
     # Neither the run's length nor how the prior is trained (DDP or not) defines the run.
-    diffs = [f"{k} {stored.get(k)!r} (checkpoint) vs {v!r} (now)" for k, v in now.items()
-             if k not in ("learning_iterations", "ddp") and stored.get(k) != v]
+    diffs = [
+        f"{k} {stored.get(k)!r} (checkpoint) vs {v!r} (now)"
+        for k, v in now.items()
+        if k not in ("learning_iterations", "ddp") and stored.get(k) != v
+    ]
     if diffs:
         raise CheckpointMismatchError(
             f"cannot resume from {path}: its run configuration differs: {'; '.join(diffs)}"
@@ -144,49 +147,72 @@ class SelfPlay:
             CheckpointMismatchError if the stored run is for another task or config.
     """
 
-    def __init__(self, config: SelfPlayConfig, out: str | Path, resume: bool = False,
-                 progress: bool = True, device: str | torch.device | None = None) -> None:
+    def __init__(
+        self,
+        config: SelfPlayConfig,
+        out: str | Path,
+        resume: bool = False,
+        progress: bool = True,
+        device: str | torch.device | None = None,
+    ) -> None:
         self.config, self.out, self.progress = config, Path(out), progress
-        self.device = torch.device(device if device is not None else
-                                   ("cuda" if torch.cuda.is_available() else "cpu"))
+        self.device = torch.device(
+            device if device is not None else ("cuda" if torch.cuda.is_available() else "cpu")
+        )
         self.checkpoints = self.out / "checkpoints"
         self.task = get_task(config.task)
-        overrides = {k: v for k, v in (("num_samples", config.num_samples),
-                                       ("noise_level", config.noise_level)) if v is not None}
+        overrides = {
+            k: v
+            for k, v in (("num_samples", config.num_samples), ("noise_level", config.noise_level))
+            if v is not None
+        }
         self.planner = make_planner(config.planner, config.task, **overrides)
         self.backend = None if config.backend is None else get_backend(config.backend)
         latest = self.checkpoints / "latest.pt"
         self.resumed: dict[str, Any] | None = None
         # Dot files are temporaries a killed write may have left; they are no checkpoints.
         in_use = self.checkpoints.is_dir() and any(
-            not p.name.startswith(".") for p in self.checkpoints.iterdir())
+            not p.name.startswith(".") for p in self.checkpoints.iterdir()
+        )
         if resume and latest.exists():
             self.resumed = read_checkpoint(latest)
             _check_resumable(self.resumed, latest, self.task, config)
         elif in_use:
             raise CheckpointError(
-                f"{self.checkpoints} holds checkpoints but no latest.pt to resume from" if resume
+                f"{self.checkpoints} holds checkpoints but no latest.pt to resume from"
+                if resume
                 else f"{self.out} already holds a run; pass --resume to continue it or choose "
-                "another output folder")
+                "another output folder"
+            )
 
     # -- pieces ---------------------------------------------------------------
 
     @cached_property
     def eval_states(self) -> SimState:
         """The held-out states of every evaluation (drawn once per run from the seed)."""
-        return self.task.sample_initial_states(_key(self.config.seed, 0, _EVAL_STATES),
-                                               self.config.eval_states)
+        return self.task.sample_initial_states(
+            _key(self.config.seed, 0, _EVAL_STATES), self.config.eval_states
+        )
 
     def _plan(self, prior: Prior, s0: SimState, key: jax.Array, desc: str):
-        return plan_states(self.planner, self.task, prior, s0, key,
-                           self.config.planner_iterations, self.config.batch_size,
-                           backend=self.backend, desc=desc if self.progress else None)
+        return plan_states(
+            self.planner,
+            self.task,
+            prior,
+            s0,
+            key,
+            self.config.planner_iterations,
+            self.config.batch_size,
+            backend=self.backend,
+            desc=desc if self.progress else None,
+        )
 
     def _evaluate(self, prior: Prior, threshold: np.ndarray | None) -> tuple[dict, np.ndarray]:
         """Held-out metrics of ``prior``; with no threshold yet, this run defines it."""
         s0 = self.eval_states
-        prior_cost = np.asarray(open_loop_cost(self.task, s0, prior(self.task.state_vector(s0)),
-                                               backend=self.backend))
+        prior_cost = np.asarray(
+            open_loop_cost(self.task, s0, prior(self.task.state_vector(s0)), backend=self.backend)
+        )
         plans = self._plan(prior, s0, _key(self.config.seed, 0, _EVAL_PLAN), "evaluate")
         if threshold is None:
             threshold = plans.cost_history[:, -1]
@@ -199,17 +225,28 @@ class SelfPlay:
         }
         return metrics, threshold
 
-    def _save(self, iteration: int, prior: Prior, optimizer: torch.optim.Optimizer,
-              metrics: dict, run_state: dict, is_best: bool) -> None:
-        checkpoint = make_checkpoint(prior, iteration, optimizer, self.config.to_dict(),
-                                     metrics, run_state)
+    def _save(
+        self,
+        iteration: int,
+        prior: Prior,
+        optimizer: torch.optim.Optimizer,
+        metrics: dict,
+        run_state: dict,
+        is_best: bool,
+    ) -> None:
+        checkpoint = make_checkpoint(
+            prior, iteration, optimizer, self.config.to_dict(), metrics, run_state
+        )
         save_checkpoint(self.checkpoints / f"iter_{iteration:03d}.pt", checkpoint)
         if is_best:
             save_checkpoint(self.checkpoints / "best.pt", checkpoint)
         # latest.pt last: a resume never starts past an iteration whose files are incomplete.
         save_checkpoint(self.checkpoints / "latest.pt", checkpoint)
-        summary = {"config": self.config.to_dict(), "best_iteration": run_state["best_iteration"],
-                   "history": run_state["history"]}
+        summary = {
+            "config": self.config.to_dict(),
+            "best_iteration": run_state["best_iteration"],
+            "history": run_state["history"],
+        }
         write_json(self.out / "summary.json", summary)
 
     def _training_set(self, iteration: int) -> Dataset:
@@ -233,20 +270,29 @@ class SelfPlay:
 
         cfg, task = self.config, self.task
         if self.resumed is None:
-            stats = state_statistics(np.asarray(task.state_vector(
-                task.sample_initial_states(_key(cfg.seed, 0, _STATS), STATS_STATES))))
-            prior = Prior.zero(task, cfg.hidden, _torch_seed(cfg.seed, 0, _INIT), stats,
-                               self.device)
+            stats = state_statistics(
+                np.asarray(
+                    task.state_vector(
+                        task.sample_initial_states(_key(cfg.seed, 0, _STATS), STATS_STATES)
+                    )
+                )
+            )
+            prior = Prior.zero(
+                task, cfg.hidden, _torch_seed(cfg.seed, 0, _INIT), stats, self.device
+            )
             optimizer = make_optimizer(prior.net, cfg.learning_rate)
             start = time.perf_counter()
             metrics, threshold = self._evaluate(prior, None)
             metrics["time/eval_s"] = time.perf_counter() - start
-            run_state = {"threshold": torch.from_numpy(threshold), "history": [metrics],
-                         "best_iteration": 0, "best_value": metrics[BEST_METRIC]}
+            run_state = {
+                "threshold": torch.from_numpy(threshold),
+                "history": [metrics],
+                "best_iteration": 0,
+                "best_value": metrics[BEST_METRIC],
+            }
             done = 0
         else:
-            prior = prior_from_checkpoint(self.resumed, self.checkpoints / "latest.pt",
-                                          self.device)
+            prior = prior_from_checkpoint(self.resumed, self.checkpoints / "latest.pt", self.device)
             optimizer = make_optimizer(prior.net, cfg.learning_rate)
             optimizer.load_state_dict(self.resumed["optimizer"])
             run_state = self.resumed["run_state"]
@@ -257,14 +303,20 @@ class SelfPlay:
         # for a fresh start).
         fresh = self.resumed is None
         writer = SummaryWriter(self.out / "tb", purge_step=0 if fresh else done + 1)
-        epoch_writer = SummaryWriter(self.out / "tb" / "epochs",
-                                     purge_step=0 if fresh else done * cfg.max_epochs + 1)
+        epoch_writer = SummaryWriter(
+            self.out / "tb" / "epochs", purge_step=0 if fresh else done * cfg.max_epochs + 1
+        )
         try:
             if fresh:
                 self._log(writer, 0, run_state["history"][0])
                 self._save(0, prior, optimizer, run_state["history"][0], run_state, True)
-            bar = tqdm(range(done + 1, cfg.learning_iterations + 1), desc="self-play",
-                       disable=not self.progress, initial=done, total=cfg.learning_iterations)
+            bar = tqdm(
+                range(done + 1, cfg.learning_iterations + 1),
+                desc="self-play",
+                disable=not self.progress,
+                initial=done,
+                total=cfg.learning_iterations,
+            )
             for iteration in bar:
                 metrics = self._iteration(iteration, prior, optimizer, threshold, epoch_writer)
                 run_state["history"].append(metrics)
@@ -279,24 +331,35 @@ class SelfPlay:
         finally:
             writer.close()
             epoch_writer.close()
-        return {"config": cfg.to_dict(), "best_iteration": run_state["best_iteration"],
-                "history": run_state["history"]}
+        return {
+            "config": cfg.to_dict(),
+            "best_iteration": run_state["best_iteration"],
+            "history": run_state["history"],
+        }
 
-    def _iteration(self, iteration: int, prior: Prior, optimizer: torch.optim.Optimizer,
-                   threshold: np.ndarray, epoch_writer: Any) -> dict[str, float]:
+    def _iteration(
+        self,
+        iteration: int,
+        prior: Prior,
+        optimizer: torch.optim.Optimizer,
+        threshold: np.ndarray,
+        epoch_writer: Any,
+    ) -> dict[str, float]:
         """Learning iteration l: dataset D^l, regression, evaluation. Returns its metrics."""
         cfg, task = self.config, self.task
         start = time.perf_counter()
-        s0 = task.sample_initial_states(_key(cfg.seed, iteration, _STATES),
-                                        cfg.states_per_iteration)
+        s0 = task.sample_initial_states(
+            _key(cfg.seed, iteration, _STATES), cfg.states_per_iteration
+        )
         plans = self._plan(prior, s0, _key(cfg.seed, iteration, _PLAN), f"plan D^{iteration}")
         dataset = Dataset(
             states=np.asarray(task.state_vector(s0)),
             plans=plans.best_x,
             costs=plans.best_cost,
             cost_history=plans.cost_history,
-            val_mask=validation_mask(cfg.states_per_iteration, cfg.val_fraction,
-                                     _key(cfg.seed, iteration, _SPLIT)),
+            val_mask=validation_mask(
+                cfg.states_per_iteration, cfg.val_fraction, _key(cfg.seed, iteration, _SPLIT)
+            ),
         )
         meta = {
             "task": task.name,
@@ -320,29 +383,36 @@ class SelfPlay:
             epoch_writer.add_scalar("epoch/val_loss", val_loss, stride + epoch)
 
         result = fit(
-            prior.net, optimizer, (data.states[train], data.plans[train]),
+            prior.net,
+            optimizer,
+            (data.states[train], data.plans[train]),
             (data.states[val], data.plans[val]),
             torch.Generator().manual_seed(_torch_seed(cfg.seed, iteration, _TRAIN)),
-            max_epochs=cfg.max_epochs, batch_size=cfg.train_batch_size, patience=cfg.patience,
-            on_epoch=on_epoch, desc=f"train pi_LM^{iteration}" if self.progress else None,
+            max_epochs=cfg.max_epochs,
+            batch_size=cfg.train_batch_size,
+            patience=cfg.patience,
+            on_epoch=on_epoch,
+            desc=f"train pi_LM^{iteration}" if self.progress else None,
             world_size=data_parallel_size(self.device, cfg.ddp),
         )
         train_s = time.perf_counter() - start
 
         start = time.perf_counter()
         metrics, _ = self._evaluate(prior, threshold)
-        metrics.update({
-            "loss/train": result.train_loss,
-            "loss/val": result.best_val_loss,
-            "loss/val_before": result.initial_val_loss,
-            "train/epochs": float(result.epochs),
-            "train/samples": float(train.sum()),
-            "dataset/planned_cost": float(np.mean(plans.best_cost)),
-            "time/generate_s": generate_s,
-            "time/train_s": train_s,
-            "time/eval_s": time.perf_counter() - start,
-            "throughput/planned_states_per_s": cfg.states_per_iteration / generate_s,
-        })
+        metrics.update(
+            {
+                "loss/train": result.train_loss,
+                "loss/val": result.best_val_loss,
+                "loss/val_before": result.initial_val_loss,
+                "train/epochs": float(result.epochs),
+                "train/samples": float(train.sum()),
+                "dataset/planned_cost": float(np.mean(plans.best_cost)),
+                "time/generate_s": generate_s,
+                "time/train_s": train_s,
+                "time/eval_s": time.perf_counter() - start,
+                "throughput/planned_states_per_s": cfg.states_per_iteration / generate_s,
+            }
+        )
         return metrics
 
     @staticmethod
@@ -353,14 +423,21 @@ class SelfPlay:
 
 
 def _describe(iteration: int, metrics: dict[str, float]) -> str:
-    return (f"l={iteration}: val loss {metrics['loss/val_before']:.4g} -> "
-            f"{metrics['loss/val']:.4g}, dataset cost {metrics['dataset/planned_cost']:.4g}, "
-            f"prior cost {metrics['heldout/prior_cost']:.4g}, hybrid cost "
-            f"{metrics['heldout/hybrid_cost']:.4g}, iterations to threshold "
-            f"{metrics['heldout/iterations_to_threshold']:.3g}")
+    return (
+        f"l={iteration}: val loss {metrics['loss/val_before']:.4g} -> "
+        f"{metrics['loss/val']:.4g}, dataset cost {metrics['dataset/planned_cost']:.4g}, "
+        f"prior cost {metrics['heldout/prior_cost']:.4g}, hybrid cost "
+        f"{metrics['heldout/hybrid_cost']:.4g}, iterations to threshold "
+        f"{metrics['heldout/iterations_to_threshold']:.3g}"
+    )
 
 
-def run_selfplay(config: SelfPlayConfig, out: str | Path, resume: bool = False,
-                 progress: bool = True, device: str | torch.device | None = None) -> dict:
+def run_selfplay(
+    config: SelfPlayConfig,
+    out: str | Path,
+    resume: bool = False,
+    progress: bool = True,
+    device: str | torch.device | None = None,
+) -> dict:
     """Run self-play in ``out`` (see :class:`SelfPlay` for the arguments and errors)."""
     return SelfPlay(config, out, resume, progress, device).run()

@@ -124,8 +124,9 @@ def fit(
         raise ValueError(f"world_size must be an integer >= 1, got {world_size!r}")
     options = _Options(max_epochs, batch_size, patience, desc)
     if world_size > 1:
-        return _fit_spawned(net, optimizer, train, val, generator, options, on_epoch,
-                            world_size, backend)
+        return _fit_spawned(
+            net, optimizer, train, val, generator, options, on_epoch, world_size, backend
+        )
     return _train(net, optimizer, train, val, generator, options, on_epoch, None)
 
 
@@ -201,8 +202,12 @@ def _train(
     best_train = from_rank0(full_loss(x_train, y_train))
     best_state = copy.deepcopy(net.state_dict())
     best_epoch, stale, epoch = 0, 0, 0
-    bar = tqdm(range(1, options.max_epochs + 1), desc=options.desc,
-               disable=options.desc is None, leave=False)
+    bar = tqdm(
+        range(1, options.max_epochs + 1),
+        desc=options.desc,
+        disable=options.desc is None,
+        leave=False,
+    )
     for epoch in bar:
         net.train()
         order = torch.randperm(x_train.shape[0], generator=generator).to(device)
@@ -254,8 +259,10 @@ def _fit_spawned(
     device = next(net.parameters()).device
     backend = backend or ("nccl" if device.type == "cuda" else "gloo")
     if backend == "nccl" and torch.cuda.device_count() < world_size:
-        raise ValueError(f"NCCL training over {world_size} processes needs as many GPUs, "
-                         f"found {torch.cuda.device_count()}")
+        raise ValueError(
+            f"NCCL training over {world_size} processes needs as many GPUs, "
+            f"found {torch.cuda.device_count()}"
+        )
     job = {
         # Copies on the CPU: the workers place them on their own devices.
         "net": copy.deepcopy(net).cpu(),
@@ -298,8 +305,12 @@ def _worker(rank: int, world_size: int, backend: str, folder: str) -> None:
         # it (this process's own setting, not the caller's).
         torch.set_num_threads(1)
     # A file rendezvous in the job's private folder needs no free port.
-    dist.init_process_group(backend, init_method=f"file://{Path(folder) / 'rendezvous'}",
-                            rank=rank, world_size=world_size)
+    dist.init_process_group(
+        backend,
+        init_method=f"file://{Path(folder) / 'rendezvous'}",
+        rank=rank,
+        world_size=world_size,
+    )
     try:
         job = torch.load(Path(folder) / "job.pt", weights_only=False)
         net = job["net"].to(device)
@@ -307,18 +318,33 @@ def _worker(rank: int, world_size: int, backend: str, folder: str) -> None:
         optimizer.load_state_dict(job["optimizer_state"])
         generator = torch.Generator()
         generator.set_state(job["generator_state"])
-        loss = DistributedDataParallel(_SquaredError(net),
-                                       device_ids=[rank] if device.type == "cuda" else None)
+        loss = DistributedDataParallel(
+            _SquaredError(net), device_ids=[rank] if device.type == "cuda" else None
+        )
         epochs: list[tuple[int, float, float]] = []
         options = _Options(*job["options"])
         if rank != 0:
             options = options._replace(desc=None)
-        result = _train(net, optimizer, job["train"], job["val"], generator, options,
-                        lambda *losses: epochs.append(losses), _Replica(rank, world_size, loss))
+        result = _train(
+            net,
+            optimizer,
+            job["train"],
+            job["val"],
+            generator,
+            options,
+            lambda *losses: epochs.append(losses),
+            _Replica(rank, world_size, loss),
+        )
         if rank == 0:
-            torch.save({"net": to_cpu(net.state_dict()),
-                        "optimizer": to_cpu(optimizer.state_dict()),
-                        "generator": generator.get_state(), "epochs": epochs, "result": result},
-                       Path(folder) / "outcome.pt")
+            torch.save(
+                {
+                    "net": to_cpu(net.state_dict()),
+                    "optimizer": to_cpu(optimizer.state_dict()),
+                    "generator": generator.get_state(),
+                    "epochs": epochs,
+                    "result": result,
+                },
+                Path(folder) / "outcome.pt",
+            )
     finally:
         dist.destroy_process_group()

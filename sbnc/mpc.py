@@ -66,9 +66,18 @@ def shift(plan: Array) -> Array:
     return jnp.concatenate([plan[..., 1:, :], plan[..., -1:, :]], axis=-2)
 
 
-def control_step(planner: Planner, task: Task, backend: Any, iterations: int,
-                 params: ModelParams, real_params: ModelParams, state: SimState,
-                 observed: SimState, x0: Array, key: Array) -> tuple[Any, ...]:
+def control_step(
+    planner: Planner,
+    task: Task,
+    backend: Any,
+    iterations: int,
+    params: ModelParams,
+    real_params: ModelParams,
+    state: SimState,
+    observed: SimState,
+    x0: Array,
+    key: Array,
+) -> tuple[Any, ...]:
     """One control step for one state: replan from ``observed``, apply the first knot.
 
     Args:
@@ -84,8 +93,9 @@ def control_step(planner: Planner, task: Task, backend: Any, iterations: int,
     Returns:
         ``(next_state, best_plan, applied_knot, stage_cost, plan_cost, evaluations)``.
     """
-    plan = planner.init(task, x0, key, s0=observed, params=params, backend=backend,
-                        iterations=max(iterations, 1))
+    plan = planner.init(
+        task, x0, key, s0=observed, params=params, backend=backend, iterations=max(iterations, 1)
+    )
     plan = jax.lax.fori_loop(0, iterations, lambda _, st: planner.step(st), plan)
     u = plan.best_x[0]
     traj = backend.rollout(
@@ -100,15 +110,17 @@ def control_step(planner: Planner, task: Task, backend: Any, iterations: int,
 
 
 @partial(jax.jit, static_argnums=(0, 1, 2, 3))
-def _batched_step(planner, task, backend, iterations, params, real_params, state, observed,
-                  x0, keys):
+def _batched_step(
+    planner, task, backend, iterations, params, real_params, state, observed, x0, keys
+):
     return jax.vmap(partial(control_step, planner, task, backend, iterations))(
         params, real_params, state, observed, x0, keys
     )
 
 
-def final_readings(task: Task, backend: Any, params: ModelParams, state: SimState
-                   ) -> tuple[Array, Array]:
+def final_readings(
+    task: Task, backend: Any, params: ModelParams, state: SimState
+) -> tuple[Array, Array]:
     """(goal error, terminal cost) of each state of a batch, read at the state itself.
 
     The sensors are read by one simulation step held at the nominal first control: MuJoCo
@@ -122,8 +134,7 @@ def _final_readings(task, backend, params, state):
     def one(p, st):
         ctrl = jnp.broadcast_to(task.nominal_controls()[0], (1, 1, task.nu))
         sens = backend.rollout(task, p, st, ctrl).sensordata[0, 0]
-        return (task.goal_error(st.qpos, st.qvel, sens),
-                task.terminal_cost(st.qpos, st.qvel, sens))
+        return (task.goal_error(st.qpos, st.qvel, sens), task.terminal_cost(st.qpos, st.qvel, sens))
 
     return jax.vmap(one)(params, state)
 
@@ -182,14 +193,24 @@ def run_mpc(
     state, spent = s0, jnp.zeros((batch,), jnp.int32)
     vectors, controls, stages, plan_costs = [task.state_vector(s0)], [], [], []
     label = progress if isinstance(progress, str) else f"mpc {planner.name}"
-    for t, step_key in enumerate(tqdm(jax.random.split(key, steps), desc=label,
-                                      disable=not progress, leave=False)):
+    for t, step_key in enumerate(
+        tqdm(jax.random.split(key, steps), desc=label, disable=not progress, leave=False)
+    ):
         seen = state if observe is None else observe(t, state)
         if warm_start is not None:
             plans = warm_start(t, seen, plans)
         state, best, u, stage, plan_cost, evals = _batched_step(
-            planner, task, backend, iterations, params, real_params, state, seen, plans,
-            jax.random.split(step_key, batch))
+            planner,
+            task,
+            backend,
+            iterations,
+            params,
+            real_params,
+            state,
+            seen,
+            plans,
+            jax.random.split(step_key, batch),
+        )
         plans, spent = shift(best), spent + evals
         vectors.append(task.state_vector(state))
         controls.append(u)

@@ -13,8 +13,9 @@ from sbnc.tasks.base import ModelParams, SimState, Task
 
 
 @partial(jax.jit, static_argnums=(0, 1))
-def _open_loop_cost(task: Task, backend: Any, s0: SimState, x: jax.Array,
-                    params: ModelParams) -> jax.Array:
+def _open_loop_cost(
+    task: Task, backend: Any, s0: SimState, x: jax.Array, params: ModelParams
+) -> jax.Array:
     def one(s, plan, p):
         traj = backend.rollout(task, p, s, task.knots_to_controls(plan)[None])
         return task.trajectory_cost(jax.tree.map(lambda a: a[0], traj))
@@ -22,8 +23,13 @@ def _open_loop_cost(task: Task, backend: Any, s0: SimState, x: jax.Array,
     return jax.vmap(one)(s0, x, params)
 
 
-def open_loop_cost(task: Task, s0_batch: SimState, x_batch: jax.Array, backend: Any = None,
-                   params_batch: ModelParams | None = None) -> jax.Array:
+def open_loop_cost(
+    task: Task,
+    s0_batch: SimState,
+    x_batch: jax.Array,
+    backend: Any = None,
+    params_batch: ModelParams | None = None,
+) -> jax.Array:
     """Cost-to-go J(s0, x) of each plan rolled out open loop from its state.
 
     Args:
@@ -38,7 +44,8 @@ def open_loop_cost(task: Task, s0_batch: SimState, x_batch: jax.Array, backend: 
     """
     batch = s0_batch.qpos.shape[0]
     if params_batch is None:
-        params_batch = jax.tree.map(lambda a: jnp.broadcast_to(a, (batch, *a.shape)),
-                                    task.nominal_params())
+        params_batch = jax.tree.map(
+            lambda a: jnp.broadcast_to(a, (batch, *a.shape)), task.nominal_params()
+        )
     backend = default_backend() if backend is None else backend
     return _open_loop_cost(task, backend, s0_batch, jnp.asarray(x_batch), params_batch)

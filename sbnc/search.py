@@ -69,8 +69,9 @@ def init(capacity: int, num_actions: int, root: Any) -> SearchState:
     )
 
 
-def next_visit(search: SearchState, scorer: tree_lib.Scorer, rollout_depth: int,
-               max_depth: int | None = None) -> Visit:
+def next_visit(
+    search: SearchState, scorer: tree_lib.Scorer, rollout_depth: int, max_depth: int | None = None
+) -> Visit:
     """Select the next transition: an expansion, or the next step of a rollout."""
     node, action = tree_lib.select(search.tree, scorer, max_depth)
     data = jax.tree.map(lambda leaf: leaf[node], search.tree.data)
@@ -81,8 +82,9 @@ def next_visit(search: SearchState, scorer: tree_lib.Scorer, rollout_depth: int,
     return Visit(node, action, rolling, data)
 
 
-def record_visit(search: SearchState, visit: Visit, data: Any, cost: Array,
-                 start_cost: Array, rollout_depth: int) -> SearchState:
+def record_visit(
+    search: SearchState, visit: Visit, data: Any, cost: Array, start_cost: Array, rollout_depth: int
+) -> SearchState:
     """Add a transition's result: expand (and back up, or start a rollout), or roll on.
 
     Args:
@@ -98,8 +100,9 @@ def record_visit(search: SearchState, visit: Visit, data: Any, cost: Array,
     tree = search.tree
 
     def expansion() -> SearchState:
-        new = tree_lib.lower_cost(tree, tree_lib.ROOT,
-                                  jnp.where(visit.node == tree_lib.ROOT, start_cost, jnp.inf))
+        new = tree_lib.lower_cost(
+            tree, tree_lib.ROOT, jnp.where(visit.node == tree_lib.ROOT, start_cost, jnp.inf)
+        )
         new, child = tree_lib.expand(new, visit.node, visit.action, data, cost)
         if rollout_depth == 0:
             return search._replace(tree=tree_lib.backup(new, child, cost))
@@ -108,8 +111,7 @@ def record_visit(search: SearchState, visit: Visit, data: Any, cost: Array,
     def rollout_step() -> SearchState:
         value = jnp.minimum(search.value, cost)
         done = search.phase >= rollout_depth
-        new = jax.lax.cond(done, lambda: tree_lib.backup(tree, search.leaf, value),
-                           lambda: tree)
+        new = jax.lax.cond(done, lambda: tree_lib.backup(tree, search.leaf, value), lambda: tree)
         phase = jnp.where(done, 0, search.phase + 1).astype(jnp.int32)
         return SearchState(new, phase, search.leaf, data, value)
 
@@ -118,8 +120,9 @@ def record_visit(search: SearchState, visit: Visit, data: Any, cost: Array,
     return jax.lax.cond(visit.rolling, rollout_step, expansion)
 
 
-def record_children(search: SearchState, node: Array, children: Any, costs: Array,
-                    start_cost: Array) -> SearchState:
+def record_children(
+    search: SearchState, node: Array, children: Any, costs: Array, start_cost: Array
+) -> SearchState:
     """Add every child of ``node`` at once (batched expansion), each backed up with its cost.
 
     Args:
@@ -130,11 +133,13 @@ def record_children(search: SearchState, node: Array, children: Any, costs: Arra
         start_cost: the cost of ``node``'s payload where the step measured it (lowers
             the root's cost when the root was expanded).
     """
-    tree = tree_lib.lower_cost(search.tree, tree_lib.ROOT,
-                               jnp.where(node == tree_lib.ROOT, start_cost, jnp.inf))
+    tree = tree_lib.lower_cost(
+        search.tree, tree_lib.ROOT, jnp.where(node == tree_lib.ROOT, start_cost, jnp.inf)
+    )
     for action in range(costs.shape[0]):
         data = jax.tree.map(lambda leaf, a=action: leaf[a], children)
-        tree, child = tree_lib.expand(tree, node, jnp.asarray(action, jnp.int32), data,
-                                      costs[action])
+        tree, child = tree_lib.expand(
+            tree, node, jnp.asarray(action, jnp.int32), data, costs[action]
+        )
         tree = tree_lib.backup(tree, child, costs[action])
     return search._replace(tree=tree)

@@ -14,14 +14,13 @@ number exists (e.g. the root's cost before the first expansion).
 
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from sbnc.io import write_atomic
+from sbnc.io import write_atomic, write_json
 from sbnc.planners.base import PlannerState
 
 
@@ -72,14 +71,13 @@ def search_trace(state: PlannerState) -> dict[str, Any]:
 
 
 def save_trace(trace: dict[str, Any], path: str | Path) -> None:
-    """Write a trace as JSON (creating parent folders)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(trace, indent=1) + "\n")
+    """Write a trace as strict JSON, atomically (creating parent folders)."""
+    write_json(path, trace)
 
 
-def plot_search_trace(trace: dict[str, Any], path: str | Path,
-                      params: tuple[str, ...] = ("theta", "psi")) -> None:
+def plot_search_trace(
+    trace: dict[str, Any], path: str | Path, params: tuple[str, ...] = ("theta", "psi")
+) -> None:
     """Draw Fig. 4: solver iteration (node depth) vs each noise parameter, log y axis.
 
     One row per parameter: on the left the best path, on the right every tree edge
@@ -119,14 +117,15 @@ def plot_search_trace(trace: dict[str, Any], path: str | Path,
         left, right = row
         left.plot(depth[best], values[best], "o-", color="C3")
         left.set_title(f"best path: {labels[param]}")
-        segments = [[(depth[parent[c]], values[parent[c]]), (depth[c], values[c])]
-                    for c in children]
-        right.add_collection(LineCollection(segments, colors=cmap(norm(relative[children])),
-                                            linewidths=1.5))
+        segments = [
+            [(depth[parent[c]], values[parent[c]]), (depth[c], values[c])] for c in children
+        ]
+        right.add_collection(
+            LineCollection(segments, colors=cmap(norm(relative[children])), linewidths=1.5)
+        )
         right.scatter(depth, values, c=relative, cmap=cmap, norm=norm, s=10, zorder=3)
         right.set_title(f"search tree: {labels[param]}")
-        fig.colorbar(ScalarMappable(norm=norm, cmap=cmap), ax=right,
-                     label="relative visit count")
+        fig.colorbar(ScalarMappable(norm=norm, cmap=cmap), ax=right, label="relative visit count")
         for ax in row:
             ax.set_yscale("log")
             ax.set_ylabel(labels[param])

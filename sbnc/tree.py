@@ -77,8 +77,9 @@ class Tree(NamedTuple):
         return self.children.shape[-1]
 
 
-def init(capacity: int, num_actions: int, root_data: Any, root_cost: Array | float = math.inf
-         ) -> Tree:
+def init(
+    capacity: int, num_actions: int, root_data: Any, root_cost: Array | float = math.inf
+) -> Tree:
     """A tree holding only the root.
 
     Args:
@@ -139,16 +140,15 @@ def normalized_values(tree: Tree, backup: str = "mean") -> Array:
         best = jnp.where(jnp.isfinite(tree.value_best), tree.value_max - tree.value_best, 0.0)
         return jnp.clip(best / scale, 0.0, 1.0)
     # Sum over the node's finite backups of (J_max - J_i), without a 0 * inf for empty nodes.
-    gap = jnp.where(
-        tree.value_count > 0, tree.value_count * tree.value_max - tree.value_sum, 0.0
-    )
+    gap = jnp.where(tree.value_count > 0, tree.value_count * tree.value_max - tree.value_sum, 0.0)
     backups = tree.visits - (jnp.arange(tree.capacity) == ROOT)
     q = gap / (scale * jnp.maximum(backups, 1))
     return jnp.clip(q, 0.0, 1.0)
 
 
-def ucb_scores(tree: Tree, node: Array, c: float, first_play: float | None = None,
-               backup: str = "mean") -> Array:
+def ucb_scores(
+    tree: Tree, node: Array, c: float, first_play: float | None = None, backup: str = "mean"
+) -> Array:
     """Alg. 1's selection score of each action at ``node``.
 
     ``value(z') + c * sqrt(visits(z)) / visits(z')`` with value(z') from
@@ -171,8 +171,9 @@ def ucb_scores(tree: Tree, node: Array, c: float, first_play: float | None = Non
     if first_play is None:
         untried = jnp.inf
     else:
-        untried = all_values[node] - first_play + c * jnp.sqrt(
-            tree.visits[node].astype(jnp.float32))
+        untried = (
+            all_values[node] - first_play + c * jnp.sqrt(tree.visits[node].astype(jnp.float32))
+        )
     return jnp.where(expanded, values + bonus, untried)
 
 
@@ -247,8 +248,7 @@ def select(tree: Tree, scorer: Scorer, max_depth: int | None = None) -> tuple[Ar
     return node, action
 
 
-def expand(tree: Tree, parent: Array, action: Array, data: Any, cost: Array
-           ) -> tuple[Tree, Array]:
+def expand(tree: Tree, parent: Array, action: Array, data: Any, cost: Array) -> tuple[Tree, Array]:
     """Add the child of ``parent`` reached by ``action``, with its payload and cost.
 
     The child starts with no visits; :func:`backup` gives it its first. If the child
@@ -307,8 +307,13 @@ def backup(tree: Tree, node: Array, value: Array) -> Tree:
     _, visits, value_sum, value_count, value_best = jax.lax.while_loop(
         lambda carry: carry[0] != UNSET,
         body,
-        (jnp.asarray(node, jnp.int32), tree.visits, tree.value_sum, tree.value_count,
-         tree.value_best),
+        (
+            jnp.asarray(node, jnp.int32),
+            tree.visits,
+            tree.value_sum,
+            tree.value_count,
+            tree.value_best,
+        ),
     )
     return tree._replace(
         visits=visits,

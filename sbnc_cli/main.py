@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -13,6 +14,23 @@ class OneLineErrorParser(argparse.ArgumentParser):
 
     def error(self, message: str):
         self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
+
+
+PROCESS_SETTINGS = """\
+process settings: the command line (never the library) runs PyTorch on one CPU thread,
+which fixes the prior's summation order and is the fastest setting for its small layers,
+and sets NCCL_NVLS_ENABLE=0 (unless set) for multi-GPU training; on an accelerator it keeps
+a persistent JAX compilation cache in ~/.cache/sbnc/jax."""
+
+
+def configure_process(args: argparse.Namespace) -> None:
+    """Process-wide settings of command-line runs (see :data:`PROCESS_SETTINGS`)."""
+    configure_jax()
+    if args.command in ("selfplay", "sim2real") or getattr(args, "prior", None):
+        os.environ.setdefault("NCCL_NVLS_ENABLE", "0")
+        import torch
+
+        torch.set_num_threads(1)
 
 
 def configure_jax() -> None:
@@ -42,6 +60,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser = OneLineErrorParser(
         prog="sbnc",
         description="Sampling-based predictive control with search-based noise control.",
+        epilog=PROCESS_SETTINGS,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     sub = parser.add_subparsers(
         dest="command", required=True, metavar="COMMAND", parser_class=OneLineErrorParser
@@ -57,7 +77,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Run the ``sbnc`` command; returns the exit code (2 for bad input)."""
     parser = build_parser()
     args = parser.parse_args(argv)
-    configure_jax()
+    configure_process(args)
     try:
         return args.func(args)
     except ValueError as err:

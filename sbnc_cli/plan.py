@@ -31,28 +31,57 @@ def add_plan_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--task", default="crane", choices=TASK_NAMES, help="task name")
     p.add_argument("--planner", default="mppi", choices=PLANNER_NAMES, help="planner name")
-    p.add_argument("--iterations", type=positive_int, default=100,
-                   help="SBPC iterations (planning) or per replan (MPC); default 100")
-    p.add_argument("--theta0", type=positive_float, default=None,
-                   help="initial noise level (the planner's tuned value if omitted)")
-    p.add_argument("--samples", type=positive_int, default=None,
-                   help="samples N per iteration (the task's tuned value if omitted)")
+    p.add_argument(
+        "--iterations",
+        type=positive_int,
+        default=100,
+        help="SBPC iterations (planning) or per replan (MPC); default 100",
+    )
+    p.add_argument(
+        "--theta0",
+        type=positive_float,
+        default=None,
+        help="initial noise level (the planner's tuned value if omitted)",
+    )
+    p.add_argument(
+        "--samples",
+        type=positive_int,
+        default=None,
+        help="samples N per iteration (the task's tuned value if omitted)",
+    )
     p.add_argument("--seed", type=int, default=0, help="PRNG seed")
-    p.add_argument("--backend", choices=BACKEND_NAMES, default=None,
-                   help="rollout engine (default auto: MJX with a GPU, MuJoCo's C engine without)")
-    p.add_argument("--prior", default=None,
-                   help="warm-start from a prior checkpoint, e.g. checkpoints/crane_prior.pt")
-    p.add_argument("--mode", choices=("plan", "mpc"), default="plan",
-                   help="plan: open-loop from s0; mpc: replan every control step")
-    p.add_argument("--mpc-steps", type=positive_int, default=20,
-                   help="control steps of an MPC episode")
+    p.add_argument(
+        "--backend",
+        choices=BACKEND_NAMES,
+        default=None,
+        help="rollout engine (default auto: MJX with a GPU, MuJoCo's C engine without)",
+    )
+    p.add_argument(
+        "--prior",
+        default=None,
+        help="warm-start from a prior checkpoint, e.g. checkpoints/crane_prior.pt",
+    )
+    p.add_argument(
+        "--mode",
+        choices=("plan", "mpc"),
+        default="plan",
+        help="plan: open-loop from s0; mpc: replan every control step",
+    )
+    p.add_argument(
+        "--mpc-steps", type=positive_int, default=20, help="control steps of an MPC episode"
+    )
     p.add_argument("--json", dest="json_path", default=None, help="write results as JSON here")
     p.add_argument("--plot", default=None, help="write a cost-vs-iteration PNG here")
     p.add_argument("--trace", default=None, help="(sbnc) write the search trace JSON here")
     p.add_argument("--plot-trace", default=None, help="(sbnc) write the Fig. 4 trace PNG here")
-    p.add_argument("--first-play", type=non_negative_float, default=None, metavar="R",
-                   help="(sbnc) first-play urgency R (0.2 measured best), untried actions "
-                   "keep-first: a deeper tree than Alg. 1's (docs/results.md)")
+    p.add_argument(
+        "--first-play",
+        type=non_negative_float,
+        default=None,
+        metavar="R",
+        help="(sbnc) first-play urgency R (0.2 measured best), untried actions "
+        "keep-first: a deeper tree than Alg. 1's (docs/results.md)",
+    )
     p.set_defaults(func=run_plan)
 
 
@@ -65,10 +94,8 @@ def run_plan(args: argparse.Namespace) -> int:
     from sbnc.planners import make_planner
     from sbnc.tasks import get_task
 
-    if (args.trace or args.plot_trace or args.first_play is not None) and (
-            args.planner != "sbnc"):
-        print("sbnc plan: --trace/--plot-trace/--first-play need --planner sbnc",
-              file=sys.stderr)
+    if (args.trace or args.plot_trace or args.first_play is not None) and (args.planner != "sbnc"):
+        print("sbnc plan: --trace/--plot-trace/--first-play need --planner sbnc", file=sys.stderr)
         return 2
     task = get_task(args.task)
     backend = get_backend(args.backend) if args.backend else None
@@ -102,8 +129,15 @@ def run_plan(args: argparse.Namespace) -> int:
     payload["backend"] = (backend or get_backend()).name
     start = time.perf_counter()
     if args.mode == "mpc":
-        result = planner.mpc(task, key, steps=args.mpc_steps, iterations=args.iterations,
-                             x0=x0, backend=backend, progress=True)
+        result = planner.mpc(
+            task,
+            key,
+            steps=args.mpc_steps,
+            iterations=args.iterations,
+            x0=x0,
+            backend=backend,
+            progress=True,
+        )
         payload.update(
             dynamics_evaluations=int(result.dynamics_evaluations),
             cost_history=np.asarray(result.plan_costs).tolist(),
@@ -114,9 +148,14 @@ def run_plan(args: argparse.Namespace) -> int:
         history = np.asarray(result.plan_costs)
         xlabel = "control step"
     else:
-        result = planner.plan(task, key=key, iterations=args.iterations,
-                              x0_batch=None if x0 is None else x0[None], backend=backend,
-                              progress=f"{args.planner} on {args.task}")
+        result = planner.plan(
+            task,
+            key=key,
+            iterations=args.iterations,
+            x0_batch=None if x0 is None else x0[None],
+            backend=backend,
+            progress=f"{args.planner} on {args.task}",
+        )
         state = jax.tree.map(lambda a: a[0], result.final)
         history = np.asarray(result.cost_history[0])
         payload.update(
@@ -135,16 +174,22 @@ def run_plan(args: argparse.Namespace) -> int:
                 plot_search_trace(trace, args.plot_trace)
         xlabel = "solver iteration"
     payload["wall_s"] = time.perf_counter() - start
-    print(f"{args.planner} on {args.task}: final cost {payload['final_cost']:.4g} after "
-          f"{args.iterations} iterations, {payload['dynamics_evaluations']} simulation steps, "
-          f"{payload['wall_s']:.1f} s")
+    print(
+        f"{args.planner} on {args.task}: final cost {payload['final_cost']:.4g} after "
+        f"{args.iterations} iterations, {payload['dynamics_evaluations']} simulation steps, "
+        f"{payload['wall_s']:.1f} s"
+    )
     if args.json_path:
         write_json(args.json_path, payload)
         print(f"wrote {args.json_path}")
     if args.plot:
         from sbnc.plotting import plot_cost_curves
 
-        plot_cost_curves({args.planner: history[None]}, args.plot, xlabel=xlabel,
-                         title=f"{args.task}: {args.planner}")
+        plot_cost_curves(
+            {args.planner: history[None]},
+            args.plot,
+            xlabel=xlabel,
+            title=f"{args.task}: {args.planner}",
+        )
         print(f"wrote {args.plot}")
     return 0

@@ -60,11 +60,11 @@ class Sim2RealConfig:
 
 PRESETS: dict[str, Sim2RealConfig] = {
     # 2 CPU cores, under 10 minutes.
-    "quick": Sim2RealConfig(models=4, states=4, iterations=40, samples=32, mpc_steps=10,
-                            mpc_iterations=3),
+    "quick": Sim2RealConfig(
+        models=4, states=4, iterations=40, samples=32, mpc_steps=10, mpc_iterations=3
+    ),
     # The GPU run reported in docs/results.md.
-    "paper": Sim2RealConfig(models=16, states=16, iterations=100, mpc_steps=20,
-                            mpc_iterations=5),
+    "paper": Sim2RealConfig(models=16, states=16, iterations=100, mpc_steps=20, mpc_iterations=5),
 }
 
 
@@ -74,13 +74,17 @@ def draw_f_real(task, key, models: int, randomize: bool):
     import jax.numpy as jnp
 
     if not randomize:
-        return jax.tree.map(lambda a: jnp.broadcast_to(a, (models, *a.shape)),
-                            task.nominal_params())
+        return jax.tree.map(
+            lambda a: jnp.broadcast_to(a, (models, *a.shape)), task.nominal_params()
+        )
     return jax.vmap(task.randomize_params)(jax.random.split(key, models))
 
 
-def evaluate(config: Sim2RealConfig, progress: bool = True,
-             on_open_loop: Callable[[dict[str, Any]], None] | None = None) -> dict[str, Any]:
+def evaluate(
+    config: Sim2RealConfig,
+    progress: bool = True,
+    on_open_loop: Callable[[dict[str, Any]], None] | None = None,
+) -> dict[str, Any]:
     """Run the open-loop and closed-loop evaluations; returns every raw number.
 
     Args:
@@ -113,8 +117,9 @@ def evaluate(config: Sim2RealConfig, progress: bool = True,
     real = draw_f_real(task, k_models, m, config.randomize)
     # Run b = (model b // S, state b % S).
     params = jax.tree.map(lambda a: jnp.repeat(a, s, axis=0), real)
-    s0 = jax.tree.map(lambda a: jnp.tile(a, (m,) + (1,) * (a.ndim - 1)),
-                      task.sample_initial_states(k_states, s))
+    s0 = jax.tree.map(
+        lambda a: jnp.tile(a, (m,) + (1,) * (a.ndim - 1)), task.sample_initial_states(k_states, s)
+    )
     observed = s0
     if config.state_noise:
         observed = jax.vmap(task.state_noise)(jax.random.split(k_noise, m * s), s0)
@@ -130,8 +135,15 @@ def evaluate(config: Sim2RealConfig, progress: bool = True,
     bar.update()
     finals = {"pi_LM": lm_cost}
     for name, x0 in (("pi_SBPC", warm_start(None, task, observed)), ("pi_SBPC+LM", x_lm)):
-        result = planner.plan(task, observed, x0, iterations=config.iterations,
-                              params_batch=params, backend=backend, keys=keys)
+        result = planner.plan(
+            task,
+            observed,
+            x0,
+            iterations=config.iterations,
+            params_batch=params,
+            backend=backend,
+            keys=keys,
+        )
         curves[name] = np.asarray(result.cost_history)
         finals[name] = np.asarray(open_loop_cost(task, s0, result.best_x, backend, params))
         bar.update()
@@ -148,8 +160,11 @@ def evaluate(config: Sim2RealConfig, progress: bool = True,
         on_open_loop(raw)
 
     if config.mpc_steps:
-        budgets = {"pi_LM": 0, "pi_SBPC": config.mpc_iterations,
-                   "pi_SBPC+LM": config.mpc_iterations}
+        budgets = {
+            "pi_LM": 0,
+            "pi_SBPC": config.mpc_iterations,
+            "pi_SBPC+LM": config.mpc_iterations,
+        }
 
         def observe(t: int, states):
             if not config.state_noise:
@@ -164,10 +179,18 @@ def evaluate(config: Sim2RealConfig, progress: bool = True,
         for name, iters in budgets.items():
             # pi_LM acts on the prior's plan alone; pi_SBPC+LM replans from it each step;
             # pi_SBPC warm-starts from its own shifted plan.
-            episode = run_mpc(planner, task, s0, k_mpc, steps=config.mpc_steps,
-                              iterations=iters, params=params, backend=backend,
-                              observe=observe,
-                              warm_start=None if name == "pi_SBPC" else prior_plan)
+            episode = run_mpc(
+                planner,
+                task,
+                s0,
+                k_mpc,
+                steps=config.mpc_steps,
+                iterations=iters,
+                params=params,
+                backend=backend,
+                observe=observe,
+                warm_start=None if name == "pi_SBPC" else prior_plan,
+            )
             closed[name] = {
                 "final_error": np.asarray(episode.final_error).tolist(),
                 "episode_cost": np.asarray(episode.episode_cost).tolist(),
@@ -200,8 +223,7 @@ def summarise(raw: dict[str, Any]) -> list[dict[str, Any]]:
             "policy": name,
             "final_cost": float(final.mean()),
             "final_cost_ci95": float(half),
-            "iterations_to_pi_SBPC_final": iterations_to_reach(curves[name].mean(axis=0),
-                                                                target),
+            "iterations_to_pi_SBPC_final": iterations_to_reach(curves[name].mean(axis=0), target),
         }
         loop = raw["closed_loop"].get(name)
         if loop:
@@ -211,8 +233,9 @@ def summarise(raw: dict[str, Any]) -> list[dict[str, Any]]:
     return rows
 
 
-def write_outputs(out_dir: Path, raw: dict[str, Any], rows: list[dict[str, Any]],
-                  meta: dict[str, Any]) -> list[Path]:
+def write_outputs(
+    out_dir: Path, raw: dict[str, Any], rows: list[dict[str, Any]], meta: dict[str, Any]
+) -> list[Path]:
     """Write fig6.png, sim2real.md, sim2real.csv and sim2real.json."""
     import numpy as np
 
@@ -224,22 +247,31 @@ def write_outputs(out_dir: Path, raw: dict[str, Any], rows: list[dict[str, Any]]
     fig = out_dir / "fig6.png"
     cfg = raw["config"]
     plot_cost_curves(
-        curves, fig, band="ci95", log_y=True,
+        curves,
+        fig,
+        band="ci95",
+        log_y=True,
         title=f"{raw['task']} under f_real: {cfg['models']} models x {cfg['states']} states "
         "(mean, 95% interval)",
     )
     fields = list(dict.fromkeys(k for r in rows for k in r))
     csv_path = out_dir / "sim2real.csv"
     write_csv(csv_path, rows, fields)
-    md = [f"Sim-to-real on {raw['task']}: {cfg['models']} f_real models x {cfg['states']} "
-          f"held-out states, {cfg['iterations']} SBNC iterations (open loop); closed loop "
-          f"{cfg['mpc_steps']} control steps x {cfg['mpc_iterations']} iterations per replan.",
-          "", "| policy | final cost (95% CI) | iterations to π_SBPC's final cost | "
-          "closed-loop final error | closed-loop episode cost |", "|---|---|---|---|---|"]
+    md = [
+        f"Sim-to-real on {raw['task']}: {cfg['models']} f_real models x {cfg['states']} "
+        f"held-out states, {cfg['iterations']} SBNC iterations (open loop); closed loop "
+        f"{cfg['mpc_steps']} control steps x {cfg['mpc_iterations']} iterations per replan.",
+        "",
+        "| policy | final cost (95% CI) | iterations to π_SBPC's final cost | "
+        "closed-loop final error | closed-loop episode cost |",
+        "|---|---|---|---|---|",
+    ]
     for r in rows:
         its = r["iterations_to_pi_SBPC_final"]
-        loop = [f"{r[k]:.4g}" if k in r else "—"
-                for k in ("closed_loop_final_error", "closed_loop_episode_cost")]
+        loop = [
+            f"{r[k]:.4g}" if k in r else "—"
+            for k in ("closed_loop_final_error", "closed_loop_episode_cost")
+        ]
         md.append(
             f"| {r['policy']} | {r['final_cost']:.4g} ± {r['final_cost_ci95']:.2g} | "
             f"{'never' if its is None else its} | {loop[0]} | {loop[1]} |"
@@ -249,10 +281,15 @@ def write_outputs(out_dir: Path, raw: dict[str, Any], rows: list[dict[str, Any]]
     md_path = out_dir / "sim2real.md"
     write_text(md_path, "\n".join(md) + "\n")
     json_path = out_dir / "sim2real.json"
-    write_json(json_path, {
-        **meta, **raw, "table": rows,
-        "curves": {k: v.mean(axis=0).tolist() for k, v in curves.items()},
-    })
+    write_json(
+        json_path,
+        {
+            **meta,
+            **raw,
+            "table": rows,
+            "curves": {k: v.mean(axis=0).tolist() for k, v in curves.items()},
+        },
+    )
     return [fig, md_path, csv_path, json_path]
 
 
@@ -269,19 +306,30 @@ def add_sim2real_parser(sub: argparse._SubParsersAction) -> None:
         "write fig6.png, sim2real.md/.csv/.json. A preset fills the defaults; flags "
         "override it.",
     )
-    p.add_argument("--preset", choices=tuple(PRESETS), default=None,
-                   help="quick: 2 CPU cores, < 10 min; paper: the GPU run")
+    p.add_argument(
+        "--preset",
+        choices=tuple(PRESETS),
+        default=None,
+        help="quick: 2 CPU cores, < 10 min; paper: the GPU run",
+    )
     p.add_argument("--checkpoint", default=None, help="prior checkpoint (its task is used)")
     p.add_argument("--models", type=positive_int, default=None, help="M f_real models")
     p.add_argument("--states", type=positive_int, default=None, help="S held-out states")
     p.add_argument("--iterations", type=positive_int, default=None, help="SBNC iterations")
     p.add_argument("--samples", type=positive_int, default=None, help="SBNC samples N")
     p.add_argument("--mpc-steps", type=int, default=None, help="closed-loop steps (0: none)")
-    p.add_argument("--mpc-iterations", type=positive_int, default=None,
-                   help="SBNC iterations per closed-loop replan")
+    p.add_argument(
+        "--mpc-iterations",
+        type=positive_int,
+        default=None,
+        help="SBNC iterations per closed-loop replan",
+    )
     p.add_argument("--no-randomize", action="store_true", help="f_real = f_sim (a check)")
-    p.add_argument("--state-noise", action="store_true",
-                   help="policies observe states with the task's estimate noise")
+    p.add_argument(
+        "--state-noise",
+        action="store_true",
+        help="policies observe states with the task's estimate noise",
+    )
     p.add_argument("--seed", type=int, default=None)
     p.add_argument("--backend", choices=BACKEND_NAMES, default=None)
     p.add_argument("--out", default="results/sim2real", help="output folder")
@@ -294,13 +342,26 @@ def run_sim2real_command(args: argparse.Namespace) -> int:
     from sbnc.provenance import device_description, git_commit
 
     config = PRESETS[args.preset] if args.preset else Sim2RealConfig()
-    config = with_flags(config, args, ("checkpoint", "models", "states", "iterations",
-                                       "samples", "mpc_steps", "mpc_iterations", "seed",
-                                       "backend"))
+    config = with_flags(
+        config,
+        args,
+        (
+            "checkpoint",
+            "models",
+            "states",
+            "iterations",
+            "samples",
+            "mpc_steps",
+            "mpc_iterations",
+            "seed",
+            "backend",
+        ),
+    )
     if args.mpc_steps is not None and args.mpc_steps < 0:
         raise ValueError(f"--mpc-steps must be >= 0, got {args.mpc_steps}")
-    config = replace(config, randomize=not args.no_randomize,
-                     state_noise=args.state_noise or config.state_noise)
+    config = replace(
+        config, randomize=not args.no_randomize, state_noise=args.state_noise or config.state_noise
+    )
     if not Path(config.checkpoint).is_file():
         raise ValueError(f"checkpoint {config.checkpoint!r} does not exist")
     # The commit is read before the run, so it names the code that ran.

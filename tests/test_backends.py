@@ -74,8 +74,7 @@ def random_controls(task, key, batch):
 
 
 def jit_rollout(backend, task):
-    return jax.jit(jax.vmap(lambda s0, p, u: backend.rollout(task, p, s0, u),
-                            in_axes=(0, 0, None)))
+    return jax.jit(jax.vmap(lambda s0, p, u: backend.rollout(task, p, s0, u), in_axes=(0, 0, None)))
 
 
 def mj_step_loop(model, s0, controls):
@@ -156,8 +155,9 @@ def test_c_rollouts_match_mjx(task_name, request):
     s0 = task.sample_initial_states(keys[0], 2)
     controls = random_controls(task, keys[1], 8)
     # One world nominal, one randomised: the C side builds one model copy, MJX replaces.
-    params = jax.tree.map(lambda n, r: jnp.stack([n, r]), task.nominal_params(),
-                          task.randomize_params(keys[2]))
+    params = jax.tree.map(
+        lambda n, r: jnp.stack([n, r]), task.nominal_params(), task.randomize_params(keys[2])
+    )
     c_traj = jit_rollout(C, task)(s0, params, controls)
     mjx_traj = jit_rollout(MJX, task)(s0, params, controls)
     assert c_traj.qpos.shape == (2, 8, task.horizon_steps, task.mj_model.nq)
@@ -174,8 +174,12 @@ def test_mppi_plans_match_between_backends(task_name, request):
     keys = jax.random.split(jax.random.PRNGKey(4), 2)
     s0 = task.sample_initial_states(keys[0], 2)
     params = jax.vmap(task.randomize_params)(jax.random.split(keys[1], 2))
-    results = [PLANNER.plan(task, s0, key=jax.random.PRNGKey(5), iterations=3,
-                            params_batch=params, backend=b) for b in (C, MJX)]
+    results = [
+        PLANNER.plan(
+            task, s0, key=jax.random.PRNGKey(5), iterations=3, params_batch=params, backend=b
+        )
+        for b in (C, MJX)
+    ]
     c_res, mjx_res = results
     assert np.isfinite(c_res.best_cost).all()
     np.testing.assert_allclose(c_res.cost_history, mjx_res.cost_history, rtol=1e-3)
@@ -260,9 +264,14 @@ def test_vmapped_plan_with_randomised_params_equals_single_plans(crane):
     batched = PLANNER.plan(crane, s0, iterations=3, params_batch=params, backend=C, keys=keys)
     for i in range(3):
         pick = lambda a, i=i: a[i : i + 1]  # noqa: E731
-        single = PLANNER.plan(crane, jax.tree.map(pick, s0), iterations=3,
-                              params_batch=jax.tree.map(pick, params), backend=C,
-                              keys=keys[i : i + 1])
+        single = PLANNER.plan(
+            crane,
+            jax.tree.map(pick, s0),
+            iterations=3,
+            params_batch=jax.tree.map(pick, params),
+            backend=C,
+            keys=keys[i : i + 1],
+        )
         np.testing.assert_allclose(batched.best_cost[i], single.best_cost[0], rtol=1e-6)
         np.testing.assert_allclose(batched.best_x[i], single.best_x[0], rtol=1e-6, atol=1e-6)
     # Different models per state: the costs are not all one value.

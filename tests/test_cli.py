@@ -36,12 +36,34 @@ def test_bad_input_exits_2_with_one_line(argv, needle, capsys):
 
 def test_plan_writes_json_and_plot(tmp_path, capsys):
     out, png = tmp_path / "out.json", tmp_path / "out.png"
-    code = main(["plan", "--task", "pendulum", "--planner", "mppi", "--iterations", "5",
-                 "--samples", "8", "--json", str(out), "--plot", str(png)])
+    code = main(
+        [
+            "plan",
+            "--task",
+            "pendulum",
+            "--planner",
+            "mppi",
+            "--iterations",
+            "5",
+            "--samples",
+            "8",
+            "--json",
+            str(out),
+            "--plot",
+            str(png),
+        ]
+    )
     assert code == 0
     data = json.loads(out.read_text())
-    for key in ("task", "planner", "iterations", "dynamics_evaluations", "cost_history",
-                "final_cost", "wall_s"):
+    for key in (
+        "task",
+        "planner",
+        "iterations",
+        "dynamics_evaluations",
+        "cost_history",
+        "final_cost",
+        "wall_s",
+    ):
         assert key in data
     assert data["task"] == "pendulum" and data["iterations"] == 5
     assert len(data["cost_history"]) == 5
@@ -54,9 +76,26 @@ def test_plan_first_play_grows_a_deeper_tree(tmp_path):
     depths = {}
     for name, extra in (("alg1", []), ("first_play", ["--first-play", "0.2"])):
         out, trace = tmp_path / f"{name}.json", tmp_path / f"{name}_trace.json"
-        code = main(["plan", "--task", "pendulum", "--planner", "sbnc", "--iterations", "30",
-                     "--samples", "8", "--backend", "c", "--json", str(out),
-                     "--trace", str(trace), *extra])
+        code = main(
+            [
+                "plan",
+                "--task",
+                "pendulum",
+                "--planner",
+                "sbnc",
+                "--iterations",
+                "30",
+                "--samples",
+                "8",
+                "--backend",
+                "c",
+                "--json",
+                str(out),
+                "--trace",
+                str(trace),
+                *extra,
+            ]
+        )
         assert code == 0
         config = json.loads(out.read_text())["config"]
         depths[name] = max(n["depth"] for n in json.loads(trace.read_text())["nodes"])

@@ -35,9 +35,19 @@ from sbnc.tasks import get_task
 
 # A run small enough for CI: pendulum, MPPI, a few states and planner iterations.
 TINY = preset(
-    "quick", task="pendulum", planner="mppi", num_samples=8, planner_iterations=5,
-    learning_iterations=2, states_per_iteration=32, batch_size=16, eval_states=16,
-    hidden=(32, 32), max_epochs=40, train_batch_size=16, patience=10,
+    "quick",
+    task="pendulum",
+    planner="mppi",
+    num_samples=8,
+    planner_iterations=5,
+    learning_iterations=2,
+    states_per_iteration=32,
+    batch_size=16,
+    eval_states=16,
+    hidden=(32, 32),
+    max_epochs=40,
+    train_batch_size=16,
+    patience=10,
 )
 
 
@@ -53,8 +63,9 @@ def tensors_equal(a, b) -> bool:
 
 
 def untimed(history: list[dict]) -> list[dict]:
-    return [{k: v for k, v in h.items() if not k.startswith(("time/", "throughput/"))}
-            for h in history]
+    return [
+        {k: v for k, v in h.items() if not k.startswith(("time/", "throughput/"))} for h in history
+    ]
 
 
 @pytest.fixture(scope="module")
@@ -76,8 +87,14 @@ def test_selfplay_lowers_validation_loss_and_writes_tensorboard(full_run):
     events = EventAccumulator(str(out / "tb"))
     events.Reload()
     tags = set(events.Tags()["scalars"])
-    for tag in ("loss/train", "loss/val", "dataset/planned_cost", "heldout/prior_cost",
-                "heldout/hybrid_cost", "heldout/iterations_to_threshold"):
+    for tag in (
+        "loss/train",
+        "loss/val",
+        "dataset/planned_cost",
+        "heldout/prior_cost",
+        "heldout/hybrid_cost",
+        "heldout/iterations_to_threshold",
+    ):
         assert tag in tags, tag
     assert [e.step for e in events.Scalars("loss/val")] == [1, 2]
     assert [e.step for e in events.Scalars("heldout/prior_cost")] == [0, 1, 2]
@@ -119,8 +136,15 @@ def test_checkpoint_round_trips_bit_for_bit(pendulum, tmp_path):
     rng = np.random.default_rng(0)
     states = rng.normal(size=(24, 2)).astype(np.float32)
     plans = rng.uniform(-0.5, 0.5, size=(24, 10, 1)).astype(np.float32)
-    fit(prior.net, optimizer, (states[:20], plans[:20]), (states[20:], plans[20:]),
-        torch.Generator().manual_seed(0), max_epochs=3, batch_size=8)
+    fit(
+        prior.net,
+        optimizer,
+        (states[:20], plans[:20]),
+        (states[20:], plans[20:]),
+        torch.Generator().manual_seed(0),
+        max_epochs=3,
+        batch_size=8,
+    )
     path = tmp_path / "prior.pt"
     save_checkpoint(path, make_checkpoint(prior, 1, optimizer, {"note": "test"}, {"m": 1.5}))
     loaded = read_checkpoint(path)
@@ -146,8 +170,9 @@ def test_zero_prior_plans_exactly_like_no_prior(pendulum, name):
     with_prior = planner.plan(pendulum, s0, x0, key, 3)
     without = planner.plan(pendulum, s0, None, key, 3)
     np.testing.assert_array_equal(np.asarray(with_prior.best_x), np.asarray(without.best_x))
-    np.testing.assert_array_equal(np.asarray(with_prior.cost_history),
-                                  np.asarray(without.cost_history))
+    np.testing.assert_array_equal(
+        np.asarray(with_prior.cost_history), np.asarray(without.cost_history)
+    )
 
 
 def test_zero_prior_is_the_nominal_plan_and_crosses_dlpack_without_copy():
@@ -157,7 +182,8 @@ def test_zero_prior_is_the_nominal_plan_and_crosses_dlpack_without_copy():
     vectors = crane.state_vector(s0)
     x0 = prior(vectors)
     np.testing.assert_array_equal(
-        np.asarray(x0), np.broadcast_to(np.asarray(crane.nominal_controls()), (3, 8, 3)))
+        np.asarray(x0), np.broadcast_to(np.asarray(crane.nominal_controls()), (3, 8, 3))
+    )
     assert to_torch(vectors, torch.device("cpu")).data_ptr() == vectors.unsafe_buffer_pointer()
     with pytest.raises(ValueError, match="17"):
         prior(vectors[:, :5])
@@ -172,16 +198,20 @@ def test_mismatched_checkpoints_raise_clear_errors(full_run, pendulum):
         load_prior(best, get_task("pendulum", num_knots=4))
     prior = load_prior(best)
     with pytest.raises(ValueError, match="pendulum"):
-        warm_start(prior, get_task("point_mass"), get_task("point_mass").sample_initial_states(
-            jax.random.PRNGKey(0), 1))
+        warm_start(
+            prior,
+            get_task("point_mass"),
+            get_task("point_mass").sample_initial_states(jax.random.PRNGKey(0), 1),
+        )
 
 
 def test_resume_refuses_another_run_and_writes_nothing(full_run):
     out, _ = full_run
 
     def snapshot():
-        return sorted((str(p), p.stat().st_mtime_ns, p.stat().st_size)
-                      for p in out.rglob("*") if p.is_file())
+        return sorted(
+            (str(p), p.stat().st_mtime_ns, p.stat().st_size) for p in out.rglob("*") if p.is_file()
+        )
 
     before = snapshot()
     with pytest.raises(CheckpointMismatchError, match="'pendulum', not 'point_mass'"):
@@ -221,8 +251,15 @@ def test_cli_parses_overrides_and_reports_mismatch(full_run):
 
 
 def test_importing_learning_loads_no_framework():
-    code = ("import sys, learning, learning.cli; "
-            "print(','.join(m for m in ('torch', 'jax') if m in sys.modules))")
-    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                            check=True, env={**os.environ, "PYTHONWARNINGS": "ignore"})
+    code = (
+        "import sys, learning, learning.cli; "
+        "print(','.join(m for m in ('torch', 'jax') if m in sys.modules))"
+    )
+    result = subprocess.run(
+        [sys.executable, "-c", code],
+        capture_output=True,
+        text=True,
+        check=True,
+        env={**os.environ, "PYTHONWARNINGS": "ignore"},
+    )
     assert result.stdout.strip() == ""

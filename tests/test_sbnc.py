@@ -38,8 +38,9 @@ def check_tree(tree, pending=()):
     ``pending`` lists nodes expanded but not yet backed up (a rollout in progress).
     """
     n = int(tree.num_nodes)
-    parent, action, depth, visits = (np.asarray(a) for a in (tree.parent, tree.action,
-                                                              tree.depth, tree.visits))
+    parent, action, depth, visits = (
+        np.asarray(a) for a in (tree.parent, tree.action, tree.depth, tree.visits)
+    )
     children = np.asarray(tree.children)
     assert 1 <= n <= tree.capacity
     assert parent[0] == -1 and action[0] == -1 and depth[0] == 0
@@ -86,8 +87,9 @@ def random_search(key, capacity, num_actions, expansions, c=1.0):
 
 def test_tree_invariants_on_random_searches():
     keys = jax.random.split(jax.random.PRNGKey(0), 6)
-    search = jax.jit(jax.vmap(random_search, in_axes=(0, None, None, None, None)),
-                     static_argnums=(1, 2, 3, 4))
+    search = jax.jit(
+        jax.vmap(random_search, in_axes=(0, None, None, None, None)), static_argnums=(1, 2, 3, 4)
+    )
     # c = 0 is greedy once a node is full: deeper, lopsided trees.
     for num_actions, c in ((1, 1.0), (3, 1.0), (9, 1.0), (3, 0.0)):
         trees = search(keys, 41, num_actions, 40, c)
@@ -141,8 +143,11 @@ def test_first_play_grows_deeper_trees_with_the_same_invariants():
         tree = tree_lib.init(61, 9, jnp.zeros(()))
 
         def body(i, tree):
-            scorer = (tree_lib.ucb(0.01) if first_play is None
-                      else tree_lib.first_play_ucb(0.01, first_play))
+            scorer = (
+                tree_lib.ucb(0.01)
+                if first_play is None
+                else tree_lib.first_play_ucb(0.01, first_play)
+            )
             node, action = tree_lib.select(tree, scorer)
             # Deeper is better, as when every SBPC step improves the plan.
             depth = tree.depth[node] + 1
@@ -170,8 +175,9 @@ def test_select_takes_any_scorer_and_max_depth():
     for step in range(4):
         node, action = tree_lib.select(tree, last_action, max_depth=2)
         assert int(action) == 2
-        tree, child = tree_lib.expand(tree, node, action, jnp.asarray(float(step)),
-                                      jnp.asarray(float(step)))
+        tree, child = tree_lib.expand(
+            tree, node, action, jnp.asarray(float(step)), jnp.asarray(float(step))
+        )
         tree = tree_lib.backup(tree, child, jnp.asarray(float(step)))
     # A chain root -> 1 -> 2, and the next two steps re-expanded node 2 in place.
     assert int(tree.num_nodes) == 3 and int(np.max(tree.depth)) == 2
@@ -241,8 +247,9 @@ def test_search_tree_invariants(small, searched):
         np.testing.assert_array_equal(result.final.x[b], tree.data.x[n - 1])
     history = np.asarray(result.cost_history)
     assert np.all(np.diff(history, axis=1) <= 0)
-    assert np.all(np.asarray(result.dynamics_evaluations) ==
-                  40 * (SAMPLES + 1) * small.horizon_steps)
+    assert np.all(
+        np.asarray(result.dynamics_evaluations) == 40 * (SAMPLES + 1) * small.horizon_steps
+    )
     assert np.isfinite(np.asarray(result.best_x)).all()
 
 
@@ -260,8 +267,13 @@ def test_search_disabled_is_mppi(small):
     mppi = MPPI(num_samples=SAMPLES, noise_level=0.2)
     ref = mppi.plan(small, key=jax.random.PRNGKey(5), iterations=25)
     for ordering in ("immediate", "literal"):
-        sbnc = SBNC(num_samples=SAMPLES, noise_level=0.2, psi0=0.0, actions=((1.0, 1.0),),
-                    action_ordering=ordering)
+        sbnc = SBNC(
+            num_samples=SAMPLES,
+            noise_level=0.2,
+            psi0=0.0,
+            actions=((1.0, 1.0),),
+            action_ordering=ordering,
+        )
         out = sbnc.plan(small, key=jax.random.PRNGKey(5), iterations=25)
         np.testing.assert_allclose(out.cost_history, ref.cost_history, rtol=1e-6)
         np.testing.assert_allclose(out.best_x, ref.best_x, rtol=1e-6, atol=1e-7)
@@ -314,8 +326,9 @@ def test_deterministic_and_batched_equals_unbatched(small):
             state = planner.step(state)
             return state, state.best_cost
 
-        return jax.lax.scan(body, planner.init(small, x0, key, s0=s0, iterations=12), None,
-                            length=12)
+        return jax.lax.scan(
+            body, planner.init(small, x0, key, s0=s0, iterations=12), None, length=12
+        )
 
     for i, k in enumerate(jax.random.split(key, 3)):
         state, history = unbatched(unbatch(s0, i), x0[i], k)
@@ -337,8 +350,7 @@ def test_steps_beyond_the_budget_are_safe(small):
     for _ in range(4):
         state = step(state)
         beyond.append(float(state.best_cost))
-    for before, after in zip(jax.tree.leaves(full), jax.tree.leaves(state.aux.tree),
-                             strict=True):
+    for before, after in zip(jax.tree.leaves(full), jax.tree.leaves(state.aux.tree), strict=True):
         np.testing.assert_array_equal(before, after)
     assert int(state.iteration) == 7
     assert int(state.evaluations) == 7 * (SAMPLES + 1) * small.horizon_steps
@@ -546,12 +558,13 @@ def test_paper_variant_reproduces_alg1_bit_for_bit(task_name):
     planner = make_planner("sbnc", task_name, variant="paper", num_samples=8)
     assert planner == make_planner("sbnc-paper", task_name, num_samples=8)
     s0 = task.sample_initial_states(jax.random.PRNGKey(2), 3)
-    result = planner.plan(task, s0, key=jax.random.PRNGKey(7), iterations=ref["iterations"],
-                          backend=get_backend("c"))
-    np.testing.assert_array_equal(np.asarray(result.cost_history),
-                                  np.asarray(ref["cost_history"], np.float32))
-    np.testing.assert_array_equal(np.asarray(result.best_x),
-                                  np.asarray(ref["best_x"], np.float32))
+    result = planner.plan(
+        task, s0, key=jax.random.PRNGKey(7), iterations=ref["iterations"], backend=get_backend("c")
+    )
+    np.testing.assert_array_equal(
+        np.asarray(result.cost_history), np.asarray(ref["cost_history"], np.float32)
+    )
+    np.testing.assert_array_equal(np.asarray(result.best_x), np.asarray(ref["best_x"], np.float32))
 
 
 def test_batched_expansion_spends_exactly_the_budget(small):
@@ -583,14 +596,15 @@ def test_annealed_keep_and_theta_floor(small):
     keep = ((1.0, 1.0),)
     iterations = 10
     plain = SBNC(num_samples=4, actions=keep, anneal=2.0)
-    tree = unbatch(plain.plan(small, key=jax.random.PRNGKey(0),
-                              iterations=iterations).final).aux.tree
+    tree = unbatch(
+        plain.plan(small, key=jax.random.PRNGKey(0), iterations=iterations).final
+    ).aux.tree
     theta = np.asarray(tree.data.theta)
-    np.testing.assert_allclose(theta, 0.3 * np.exp(-2.0 * np.arange(11) / iterations),
-                               rtol=1e-5)
+    np.testing.assert_allclose(theta, 0.3 * np.exp(-2.0 * np.arange(11) / iterations), rtol=1e-5)
     floored = SBNC(num_samples=4, actions=((0.2, 1.0),), anneal=2.0, theta_floor=0.5)
-    tree = unbatch(floored.plan(small, key=jax.random.PRNGKey(0),
-                                iterations=iterations).final).aux.tree
+    tree = unbatch(
+        floored.plan(small, key=jax.random.PRNGKey(0), iterations=iterations).final
+    ).aux.tree
     assert float(np.min(tree.data.theta)) == pytest.approx(0.3 * 0.5 * np.exp(-2.0), rel=1e-5)
 
 
@@ -599,8 +613,9 @@ def test_variance_reading_takes_the_square_root():
     from sbnc.noise import noise_std
 
     small_task = get_task("point_mass", num_knots=4, steps_per_knot=2)
-    planner = SBNC(num_samples=4, actions=((1.0, 1.0),), noise_reading="variance",
-                   noise_level=0.09, psi0=2.0)
+    planner = SBNC(
+        num_samples=4, actions=((1.0, 1.0),), noise_reading="variance", noise_level=0.09, psi0=2.0
+    )
     state = planner.init(small_task, None, jax.random.PRNGKey(0), iterations=2)
     proposal = planner.propose(state)
     np.testing.assert_allclose(proposal.std[:, 0], noise_std(0.3, 1.0, 4), rtol=1e-6)

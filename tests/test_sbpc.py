@@ -39,8 +39,9 @@ def test_noise_model_eq5():
     cov = covariance(0.3, 1.0, 3, 2)
     assert cov.shape == (6, 6)
     # Knot-major Kronecker layout: each knot's m controls share that knot's variance.
-    np.testing.assert_allclose(np.diag(cov), np.repeat((0.3 * np.arange(1, 4) / 3) ** 2, 2),
-                               rtol=1e-6)
+    np.testing.assert_allclose(
+        np.diag(cov), np.repeat((0.3 * np.arange(1, 4) / 3) ** 2, 2), rtol=1e-6
+    )
     assert np.count_nonzero(cov - np.diag(np.diag(cov))) == 0
 
 
@@ -100,9 +101,19 @@ def test_estimator_matches_smoothed_quadratic_gradient():
     lam, sigma, n = 0.5, 0.4, 200_000
     task = Quadratic(a, c)
     state = PlannerState(
-        s0=None, params={}, x=x, key=jax.random.PRNGKey(3), noise_level=sigma, iteration=0,
-        best_x=x, best_cost=jnp.inf, evaluations=0, aux=None, task=task,
-        backend=IdentityBackend(), budget=1,
+        s0=None,
+        params={},
+        x=x,
+        key=jax.random.PRNGKey(3),
+        noise_level=sigma,
+        iteration=0,
+        best_x=x,
+        best_cost=jnp.inf,
+        evaluations=0,
+        aux=None,
+        task=task,
+        backend=IdentityBackend(),
+        budget=1,
     )
     x_new = MPPI(num_samples=n, noise_level=sigma, temperature=lam).step(state).x
     estimate = np.asarray(x_new - x)[0]
@@ -164,11 +175,13 @@ def test_warm_start_is_the_first_iterate(point_mass):
     state = planner.init(point_mass, x0[0], jax.random.PRNGKey(0))
     np.testing.assert_array_equal(state.x, x0[0])
     s0 = jax.tree.map(lambda a: jnp.stack([a, a]), point_mass.initial_state())
-    result = planner.plan(point_mass, s0, x0, key=jax.random.PRNGKey(0),
-                          iterations=QUICK_ITERATIONS)
+    result = planner.plan(
+        point_mass, s0, x0, key=jax.random.PRNGKey(0), iterations=QUICK_ITERATIONS
+    )
     # Iteration 1 evaluates the warm start itself, so its cost bounds the first best.
-    traj = state.backend.rollout(point_mass, state.params, state.s0,
-                                 point_mass.knots_to_controls(x0))
+    traj = state.backend.rollout(
+        point_mass, state.params, state.s0, point_mass.knots_to_controls(x0)
+    )
     j0 = float(point_mass.trajectory_cost(jax.tree.map(lambda a: a[0], traj)))
     assert float(result.cost_history[0, 0]) <= j0 + 1e-5
 
@@ -177,8 +190,7 @@ def test_dial_schedule():
     dial = DIAL(noise_level=0.4, beta1=0.5, beta2=2.0)
     std = np.asarray(dial.noise_schedule(0.4, jnp.asarray(3.0), 10, 5))
     h = np.arange(5)
-    np.testing.assert_allclose(std, 0.4 * np.exp(-3 / (0.5 * 10) - (4 - h) / (2.0 * 5)),
-                               rtol=1e-5)
+    np.testing.assert_allclose(std, 0.4 * np.exp(-3 / (0.5 * 10) - (4 - h) / (2.0 * 5)), rtol=1e-5)
     assert std[-1] > std[0]
 
 
@@ -204,8 +216,7 @@ def test_schedules_anneal_over_the_iterations_asked_for(point_mass, name, iterat
         np.testing.assert_allclose([first, last], [planner.noise_level, sigmas[1]], rtol=1e-5)
     else:
         # The iteration factor exp(-i / (beta1 T)) ends at exp(-(T - 1) / T) ~ exp(-1).
-        np.testing.assert_allclose(last / first, np.exp(-(iterations - 1) / iterations),
-                                   rtol=1e-5)
+        np.testing.assert_allclose(last / first, np.exp(-(iterations - 1) / iterations), rtol=1e-5)
         assert last / first < np.exp(-0.85)
 
 
@@ -230,8 +241,10 @@ def test_mpc_mode_runs_closed_loop(pendulum):
         pendulum, pendulum.nominal_params(), pendulum.initial_state(), replay[None]
     )
     np.testing.assert_allclose(
-        result.states[-1], pendulum.state_vector(jax.tree.map(lambda a: a[0, -1], traj))[0:],
-        rtol=1e-4, atol=1e-5,
+        result.states[-1],
+        pendulum.state_vector(jax.tree.map(lambda a: a[0, -1], traj))[0:],
+        rtol=1e-4,
+        atol=1e-5,
     )
 
 
@@ -249,23 +262,42 @@ def test_mpc_hooks_observe_warm_start_and_real_model(pendulum):
         return states
 
     # No planning: the warm start's first knot is applied at every step.
-    episode = run_mpc(planner, pendulum, s0, jax.random.PRNGKey(4), steps=3, iterations=0,
-                      observe=observe, warm_start=lambda t, seen, shifted: fixed)
+    episode = run_mpc(
+        planner,
+        pendulum,
+        s0,
+        jax.random.PRNGKey(4),
+        steps=3,
+        iterations=0,
+        observe=observe,
+        warm_start=lambda t, seen, shifted: fixed,
+    )
     assert seen_steps == [0, 1, 2]
     np.testing.assert_array_equal(episode.controls, pendulum.clip_controls(fixed)[:, :3])
     assert np.all(np.asarray(episode.dynamics_evaluations) == 0)
-    error, terminal = final_readings(pendulum, planner.init(
-        pendulum, None, jax.random.PRNGKey(0)).backend,
+    error, terminal = final_readings(
+        pendulum,
+        planner.init(pendulum, None, jax.random.PRNGKey(0)).backend,
         jax.tree.map(lambda a: jnp.broadcast_to(a, (2, *a.shape)), pendulum.nominal_params()),
-        episode.final_state)
-    np.testing.assert_allclose(episode.episode_cost,
-                               np.sum(episode.stage_costs, axis=1) + terminal, rtol=1e-6)
+        episode.final_state,
+    )
+    np.testing.assert_allclose(
+        episode.episode_cost, np.sum(episode.stage_costs, axis=1) + terminal, rtol=1e-6
+    )
     np.testing.assert_allclose(episode.final_error, error)
     # A heavier executed model moves the same controls differently.
     heavy = {k: 3.0 * v for k, v in pendulum.nominal_params().items()}
     heavy_batch = jax.tree.map(lambda a: jnp.broadcast_to(a, (2, *a.shape)), heavy)
-    moved = run_mpc(planner, pendulum, s0, jax.random.PRNGKey(4), steps=3, iterations=0,
-                    real_params=heavy_batch, warm_start=lambda t, seen, shifted: fixed)
+    moved = run_mpc(
+        planner,
+        pendulum,
+        s0,
+        jax.random.PRNGKey(4),
+        steps=3,
+        iterations=0,
+        real_params=heavy_batch,
+        warm_start=lambda t, seen, shifted: fixed,
+    )
     assert not np.allclose(moved.states, episode.states)
 
 
@@ -297,8 +329,13 @@ def test_noise_level_batch_matches_configured_level(point_mass, name):
     planner, s0 = quick(name), two_states(point_mass)
     key = jax.random.PRNGKey(2)
     level = planner.noise_level
-    swept = planner.plan(point_mass, s0, key=key, iterations=QUICK_ITERATIONS,
-                         noise_level_batch=jnp.array([0.05, level]))
+    swept = planner.plan(
+        point_mass,
+        s0,
+        key=key,
+        iterations=QUICK_ITERATIONS,
+        noise_level_batch=jnp.array([0.05, level]),
+    )
     configured = planner.plan(point_mass, s0, key=key, iterations=QUICK_ITERATIONS)
     # The traced override at the configured value is the configured planner exactly...
     np.testing.assert_array_equal(swept.best_x[1], configured.best_x[1])

@@ -85,7 +85,9 @@ def run_forced(code: str, timeout: float) -> dict:
     """Run ``COMPARE + code`` under four forced CPU devices; its last stdout line as JSON."""
     out = subprocess.run(
         [sys.executable, "-c", COMPARE + textwrap.dedent(code)],
-        env={**os.environ, "XLA_FLAGS": FORCED}, capture_output=True, text=True,
+        env={**os.environ, "XLA_FLAGS": FORCED},
+        capture_output=True,
+        text=True,
         timeout=timeout,
     )
     assert out.returncode == 0, out.stderr[-4000:]
@@ -99,7 +101,8 @@ def test_sharded_plans_equal_unsharded_on_the_c_backend():
     Protects per-state determinism under sharding, the callback's bulk call (all states
     at once, not a shard at a time) and self-play chunks that do not divide the devices.
     """
-    seen = run_forced("""
+    seen = run_forced(
+        """
         import os
         from learning.dataset import plan_states
         from sbnc.backends import CBackend
@@ -136,18 +139,26 @@ def test_sharded_plans_equal_unsharded_on_the_c_backend():
             assert a.shape[0] == 7
             np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-5)
         print(json.dumps(summary))
-    """, timeout=240)
+    """,
+        timeout=240,
+    )
     # Importing the package left the flags as they were (and JAX saw four devices).
     assert seen["xla_flags"] == FORCED
     assert seen["mppi_callback_worlds"] == seen["sbnc_callback_worlds"] == [8]
-    assert set(seen) == {"xla_flags", "mppi", "sbnc", "mppi_callback_worlds",
-                         "sbnc_callback_worlds"}
+    assert set(seen) == {
+        "xla_flags",
+        "mppi",
+        "sbnc",
+        "mppi_callback_worlds",
+        "sbnc_callback_worlds",
+    }
     assert_only_costs_round_differently({name: seen[name] for name in ("mppi", "sbnc")})
 
 
 def test_sharded_plans_equal_unsharded_on_mjx():
     """Sharded MJX plans are the unsharded ones (costs up to rounding): per-state determinism."""
-    seen = run_forced("""
+    seen = run_forced(
+        """
         from sbnc.backends import MJXBackend
 
         task, summary = get_task("pendulum"), {}
@@ -156,7 +167,9 @@ def test_sharded_plans_equal_unsharded_on_mjx():
             result, summary[name] = compare(planner, task, MJXBackend(), 6, 1e-5)
             assert len(result.best_cost.sharding.device_set) == 4
         print(json.dumps(summary))
-    """, timeout=300)
+    """,
+        timeout=300,
+    )
     assert set(seen) == {"mppi", "sbnc"}
     assert_only_costs_round_differently(seen)
 
@@ -174,8 +187,18 @@ def train_prior(task, train, val, **kwargs):
     optimizer = make_optimizer(prior.net, 1e-2)
     generator = torch.Generator().manual_seed(5)
     epochs = []
-    result = fit(prior.net, optimizer, train, val, generator, max_epochs=4, batch_size=16,
-                 patience=10, on_epoch=lambda *losses: epochs.append(losses), **kwargs)
+    result = fit(
+        prior.net,
+        optimizer,
+        train,
+        val,
+        generator,
+        max_epochs=4,
+        batch_size=16,
+        patience=10,
+        on_epoch=lambda *losses: epochs.append(losses),
+        **kwargs,
+    )
     return prior.net, optimizer, generator, result, epochs
 
 
@@ -185,7 +208,8 @@ def test_two_process_ddp_trains_like_one_process():
     train, val = regression_data(task, rng, 45), regression_data(task, rng, 12)
     net, opt, gen, result, epochs = train_prior(task, train, val)
     ddp_net, ddp_opt, ddp_gen, ddp_result, ddp_epochs = train_prior(
-        task, train, val, world_size=2, backend="gloo")
+        task, train, val, world_size=2, backend="gloo"
+    )
 
     assert result.best_epoch == 4, result  # the kept weights are trained ones
     initial = Prior.zero(task, (16, 16), seed=3).net.state_dict()
@@ -194,18 +218,26 @@ def test_two_process_ddp_trains_like_one_process():
         torch.testing.assert_close(ddp_net.state_dict()[name], value, rtol=1e-5, atol=1e-6)
     for i, state in opt.state_dict()["state"].items():
         for field, value in state.items():
-            torch.testing.assert_close(ddp_opt.state_dict()["state"][i][field], value,
-                                       rtol=1e-5, atol=1e-7)
+            torch.testing.assert_close(
+                ddp_opt.state_dict()["state"][i][field], value, rtol=1e-5, atol=1e-7
+            )
     assert torch.equal(ddp_gen.get_state(), gen.get_state())
     assert (ddp_result.best_epoch, ddp_result.epochs) == (result.best_epoch, result.epochs)
     np.testing.assert_allclose(ddp_result[:3], result[:3], rtol=1e-5)
     np.testing.assert_allclose(ddp_epochs, epochs, rtol=1e-5)
 
 
-@pytest.mark.parametrize(("gpus", "device", "enabled", "expected"), [
-    (4, "cuda", True, 4), (4, "cuda", False, 1), (4, "cpu", True, 1), (1, "cuda", True, 1),
-])
-def test_ddp_is_used_only_with_several_gpus_and_the_flag(monkeypatch, gpus, device, enabled,
-                                                         expected):
+@pytest.mark.parametrize(
+    ("gpus", "device", "enabled", "expected"),
+    [
+        (4, "cuda", True, 4),
+        (4, "cuda", False, 1),
+        (4, "cpu", True, 1),
+        (1, "cuda", True, 1),
+    ],
+)
+def test_ddp_is_used_only_with_several_gpus_and_the_flag(
+    monkeypatch, gpus, device, enabled, expected
+):
     monkeypatch.setattr(torch.cuda, "device_count", lambda: gpus)
     assert data_parallel_size(torch.device(device), enabled) == expected

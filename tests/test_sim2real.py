@@ -11,10 +11,10 @@ import pytest
 import torch
 
 from learning import Prior
-from sbnc.rollout import open_loop_cost
 from learning.checkpoint import make_checkpoint, save_checkpoint
-from sbnc_cli import main
+from sbnc.rollout import open_loop_cost
 from sbnc.tasks import get_task
+from sbnc_cli import main
 from sim2real.evaluate import POLICIES, Sim2RealConfig, draw_f_real, evaluate
 
 
@@ -34,9 +34,27 @@ def checkpoint(tmp_path_factory):
 
 def test_sim2real_quick_path_writes_every_file(checkpoint, tmp_path):
     out = tmp_path / "s2r"
-    code = main(["sim2real", "--checkpoint", str(checkpoint), "--models", "2", "--states", "2",
-                 "--iterations", "5", "--samples", "8", "--mpc-steps", "3",
-                 "--mpc-iterations", "2", "--out", str(out)])
+    code = main(
+        [
+            "sim2real",
+            "--checkpoint",
+            str(checkpoint),
+            "--models",
+            "2",
+            "--states",
+            "2",
+            "--iterations",
+            "5",
+            "--samples",
+            "8",
+            "--mpc-steps",
+            "3",
+            "--mpc-iterations",
+            "2",
+            "--out",
+            str(out),
+        ]
+    )
     assert code == 0
     for name in ("fig6.png", "sim2real.md", "sim2real.csv", "sim2real.json"):
         assert (out / name).is_file(), name
@@ -74,8 +92,9 @@ def test_one_model_without_randomisation_is_f_sim_exactly():
         np.testing.assert_array_equal(real[name][0], value)
     s0 = task.sample_initial_states(jax.random.PRNGKey(1), 1)
     x = task.nominal_controls()[None] + 0.3
-    np.testing.assert_array_equal(open_loop_cost(task, s0, x, params_batch=real),
-                                  open_loop_cost(task, s0, x))
+    np.testing.assert_array_equal(
+        open_loop_cost(task, s0, x, params_batch=real), open_loop_cost(task, s0, x)
+    )
     randomised = draw_f_real(task, jax.random.PRNGKey(0), 3, randomize=True)
     assert not np.allclose(randomised["dof_damping"][0], nominal["dof_damping"])
 
@@ -87,8 +106,16 @@ def test_open_loop_results_are_handed_over_before_the_closed_loop(checkpoint):
         # A snapshot: what a caller would write if the closed loop never finished.
         seen.append(json.loads(json.dumps(raw)))
 
-    config = Sim2RealConfig(checkpoint=str(checkpoint), models=1, states=2, iterations=3,
-                            samples=4, mpc_steps=2, mpc_iterations=1, backend="c")
+    config = Sim2RealConfig(
+        checkpoint=str(checkpoint),
+        models=1,
+        states=2,
+        iterations=3,
+        samples=4,
+        mpc_steps=2,
+        mpc_iterations=1,
+        backend="c",
+    )
     raw = evaluate(config, progress=False, on_open_loop=on_open_loop)
     assert len(seen) == 1
     partial = seen[0]

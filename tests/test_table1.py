@@ -13,11 +13,34 @@ PNG = b"\x89PNG\r\n\x1a\n"
 
 def test_table1_quick_path_writes_every_file(tmp_path):
     out = tmp_path / "t1"
-    code = main(["table1", "--task", "pendulum", "--thetas", "0.15", "0.3", "0.6",
-                 "--seeds", "2", "--iterations", "6", "--samples", "8", "--out", str(out)])
+    code = main(
+        [
+            "table1",
+            "--task",
+            "pendulum",
+            "--thetas",
+            "0.15",
+            "0.3",
+            "0.6",
+            "--seeds",
+            "2",
+            "--iterations",
+            "6",
+            "--samples",
+            "8",
+            "--out",
+            str(out),
+        ]
+    )
     assert code == 0
-    for name in ("table1.md", "table1.csv", "fig3.png", "fig4_theta.png", "fig4_psi.png",
-                 "results.json"):
+    for name in (
+        "table1.md",
+        "table1.csv",
+        "fig3.png",
+        "fig4_theta.png",
+        "fig4_psi.png",
+        "results.json",
+    ):
         assert (out / name).is_file(), name
     for name in ("fig3.png", "fig4_theta.png", "fig4_psi.png"):
         assert (out / name).read_bytes()[:8] == PNG

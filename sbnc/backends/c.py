@@ -161,9 +161,7 @@ class _Engine:
         self.qvel_at = self.qpos_at + model.nq
         self._scratch = data
         self._datas: dict[int, list[mujoco.MjData]] = {}
-        self._randomized: OrderedDict[tuple[tuple[str, ...], bytes], mujoco.MjModel] = (
-            OrderedDict()
-        )
+        self._randomized: OrderedDict[tuple[tuple[str, ...], bytes], mujoco.MjModel] = OrderedDict()
 
     def datas(self, threads: int) -> list[mujoco.MjData]:
         """One ``MjData`` per worker thread (the pool indexes them by worker id)."""
@@ -326,8 +324,15 @@ def _host_rollout(
             if pool.closed:  # released while this call waited: take the new pool
                 continue
             pool.rollout.rollout(
-                models, datas, state0, ctrl, control_spec=_CTRL, skip_checks=True,
-                nstep=horizon, state=state, sensordata=sensordata,
+                models,
+                datas,
+                state0,
+                ctrl,
+                control_spec=_CTRL,
+                skip_checks=True,
+                nstep=horizon,
+                state=state,
+                sensordata=sensordata,
             )
             break
 

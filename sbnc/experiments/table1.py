@@ -16,7 +16,11 @@ from pathlib import Path
 from typing import Any
 
 PLANNER_COLUMNS: dict[str, str] = {
-    "dial": "DIAL", "mbd": "MBD", "mppi": "MPPI", "ps": "PS", "sbnc": "SBNC",
+    "dial": "DIAL",
+    "mbd": "MBD",
+    "mppi": "MPPI",
+    "ps": "PS",
+    "sbnc": "SBNC",
     "sbnc-paper": "SBNC-paper",
 }
 NOMINAL_THETA0 = 0.3
@@ -54,8 +58,9 @@ PRESETS: dict[str, Table1Config] = {
 }
 
 
-def run_sweep(config: Table1Config, progress: bool = True,
-              overrides: dict[str, dict[str, Any]] | None = None) -> dict[str, Any]:
+def run_sweep(
+    config: Table1Config, progress: bool = True, overrides: dict[str, dict[str, Any]] | None = None
+) -> dict[str, Any]:
     """Plan every (planner, theta0, seed) and return the raw numbers.
 
     Args:
@@ -97,8 +102,15 @@ def run_sweep(config: Table1Config, progress: bool = True,
             jnp.tile(jnp.arange(seeds), len(thetas))
         )
         start = time.perf_counter()
-        result = planner.plan(task, s0, key=None, iterations=config.iterations,
-                              backend=backend, noise_level_batch=levels, keys=keys)
+        result = planner.plan(
+            task,
+            s0,
+            key=None,
+            iterations=config.iterations,
+            backend=backend,
+            noise_level_batch=levels,
+            keys=keys,
+        )
         history = np.asarray(result.cost_history).reshape(len(thetas), seeds, -1)
         out["wall_s"][name] = time.perf_counter() - start
         out["final"][name] = history[:, :, -1].tolist()
@@ -141,8 +153,13 @@ def summarise(raw: dict[str, Any], thetas: list[float]) -> list[dict[str, Any]]:
     return rows
 
 
-def write_outputs(out_dir: Path, config: Table1Config, raw: dict[str, Any],
-                  rows: list[dict[str, Any]], meta: dict[str, Any]) -> list[Path]:
+def write_outputs(
+    out_dir: Path,
+    config: Table1Config,
+    raw: dict[str, Any],
+    rows: list[dict[str, Any]],
+    meta: dict[str, Any],
+) -> list[Path]:
     """Write table1.md/.csv, fig3.png, fig4_theta.png, fig4_psi.png and results.json."""
     import numpy as np
 
@@ -157,10 +174,14 @@ def write_outputs(out_dir: Path, config: Table1Config, raw: dict[str, Any],
     write_csv(csv_path, rows, ["theta0", *cols, *[f"{c}_std" for c in cols]])
     written.append(csv_path)
 
-    md = [f"Cost-to-go after {config.iterations} calls with varying theta0 "
-          f"({config.task}, mean ± std over {config.seeds} seeds; Average: mean ± std "
-          "of the per-theta0 means).", "", "| θ0 | " + " | ".join(cols) + " |",
-          "|---|" + "---|" * len(cols)]
+    md = [
+        f"Cost-to-go after {config.iterations} calls with varying theta0 "
+        f"({config.task}, mean ± std over {config.seeds} seeds; Average: mean ± std "
+        "of the per-theta0 means).",
+        "",
+        "| θ0 | " + " | ".join(cols) + " |",
+        "|---|" + "---|" * len(cols),
+    ]
     for row in rows:
         label = row["theta0"] if isinstance(row["theta0"], str) else f"{row['theta0']:g}"
         best = min(row[c] for c in cols)
@@ -178,7 +199,8 @@ def write_outputs(out_dir: Path, config: Table1Config, raw: dict[str, Any],
     fig3 = out_dir / "fig3.png"
     plot_cost_curves(
         {PLANNER_COLUMNS[n]: np.asarray(h)[nominal] for n, h in raw["history"].items()},
-        fig3, title=f"{config.task}, θ0 = {thetas[nominal]:g} (mean ± std over seeds)",
+        fig3,
+        title=f"{config.task}, θ0 = {thetas[nominal]:g} (mean ± std over seeds)",
         log_y=True,
     )
     written.append(fig3)
@@ -211,8 +233,12 @@ def add_table1_parser(sub: argparse._SubParsersAction) -> None:
         "sweep and write table1.md/.csv, fig3.png, fig4_theta.png, fig4_psi.png and "
         "results.json. A preset fills the defaults; flags override it.",
     )
-    p.add_argument("--preset", choices=tuple(PRESETS), default=None,
-                   help="quick: crane, 2 CPU cores, < 10 min; paper: the full sweep (GPU)")
+    p.add_argument(
+        "--preset",
+        choices=tuple(PRESETS),
+        default=None,
+        help="quick: crane, 2 CPU cores, < 10 min; paper: the full sweep (GPU)",
+    )
     p.add_argument("--task", choices=TASK_NAMES, default=None)
     p.add_argument("--thetas", nargs="+", type=positive_float, default=None, help="theta0 sweep")
     p.add_argument("--seeds", type=positive_int, default=None, help="seeds per theta0")

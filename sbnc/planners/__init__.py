@@ -34,8 +34,9 @@ def planner_class(name: str) -> type[Planner]:
     return getattr(importlib.import_module(module), cls)
 
 
-def make_planner(name: str, task: str | None = None, variant: str | None = None,
-                 **overrides: Any) -> Planner:
+def make_planner(
+    name: str, task: str | None = None, variant: str | None = None, **overrides: Any
+) -> Planner:
     """Build a planner with the tuned defaults for ``task`` (see ``defaults.py``).
 
     Args:

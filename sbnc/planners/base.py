@@ -42,8 +42,16 @@ AuxT = TypeVar("AuxT")
 @partial(
     jax.tree_util.register_dataclass,
     data_fields=[
-        "s0", "params", "x", "key", "noise_level", "iteration", "best_x", "best_cost",
-        "evaluations", "aux",
+        "s0",
+        "params",
+        "x",
+        "key",
+        "noise_level",
+        "iteration",
+        "best_x",
+        "best_cost",
+        "evaluations",
+        "aux",
     ],
     meta_fields=["task", "backend", "budget"],
 )
@@ -151,9 +159,7 @@ def evaluate_candidates(
     eps = jax.random.normal(key, (num_samples, *x.shape), x.dtype)
     samples = task.clip_controls(x + std * eps)
     candidates = jnp.concatenate([x[None], samples], axis=0)
-    traj = state.backend.rollout(
-        task, state.params, state.s0, task.knots_to_controls(candidates)
-    )
+    traj = state.backend.rollout(task, state.params, state.s0, task.knots_to_controls(candidates))
     costs = jax.vmap(task.trajectory_cost)(traj)
     return candidates, jnp.where(jnp.isfinite(costs), costs, jnp.inf)
 
@@ -195,8 +201,9 @@ def mppi_mean(proposal: Proposal, candidates: Array, costs: Array, temperature: 
     return weighted_mean(weights, candidates[1:], proposal.x)
 
 
-def record(state: PlannerState, x_new: Array, candidates: Array, costs: Array, key: Array,
-           aux: Any) -> PlannerState:
+def record(
+    state: PlannerState, x_new: Array, candidates: Array, costs: Array, key: Array, aux: Any
+) -> PlannerState:
     """Advance the state after one SBPC iteration: new iterate, best-so-far and budget."""
     i = jnp.argmin(costs)
     better = costs[i] < state.best_cost
@@ -304,8 +311,9 @@ class Planner:
         key, sub = jax.random.split(state.key)
         return Proposal(state.x, self.sampling_std(state), sub, key)
 
-    def update(self, state: PlannerState, proposal: Proposal, candidates: Array, costs: Array
-               ) -> tuple[Array, Any]:
+    def update(
+        self, state: PlannerState, proposal: Proposal, candidates: Array, costs: Array
+    ) -> tuple[Array, Any]:
         """The new iterate (and ``aux``) from the evaluated candidates (iterate first)."""
         raise NotImplementedError
 
@@ -399,8 +407,9 @@ class Planner:
                 # Repeats of the last state fill every shard to the same size; they are
                 # planned like the others (from their own copy of its key) and dropped below.
                 inputs = _take(inputs, np.minimum(np.arange(padded), batch - 1))
-            result = _plan_batch(self, task, backend, iterations, bar_id,
-                                 *jax.device_put(inputs, split))
+            result = _plan_batch(
+                self, task, backend, iterations, bar_id, *jax.device_put(inputs, split)
+            )
         arrays = result._replace(iterations=None)
         if padded == batch:
             # Outputs that are equal for every state (iteration counts, budgets) come out
@@ -409,8 +418,9 @@ class Planner:
         else:
             # JAX cannot split an axis unevenly over a mesh, so the trimmed arrays are
             # replicated over its devices instead.
-            arrays = jax.device_put(_take(arrays, np.arange(batch)),
-                                    NamedSharding(mesh, PartitionSpec()))
+            arrays = jax.device_put(
+                _take(arrays, np.arange(batch)), NamedSharding(mesh, PartitionSpec())
+            )
         return arrays._replace(iterations=iterations)
 
     def mpc(
@@ -449,9 +459,19 @@ class Planner:
         s0 = task.initial_state() if s0 is None else s0
         # None (a default) is an empty pytree, so it stays None.
         batched = jax.tree.map(lambda a: jnp.asarray(a)[None], (s0, x0, params, real_params))
-        result = run_mpc(self, task, batched[0], key, steps=steps, iterations=iterations,
-                         x0=batched[1], params=batched[2], real_params=batched[3],
-                         backend=backend, progress=progress)
+        result = run_mpc(
+            self,
+            task,
+            batched[0],
+            key,
+            steps=steps,
+            iterations=iterations,
+            x0=batched[1],
+            params=batched[2],
+            real_params=batched[3],
+            backend=backend,
+            progress=progress,
+        )
         return jax.tree.map(lambda a: a[0], result)
 
 
@@ -492,20 +512,27 @@ def _take(tree: Any, idx: Array) -> Any:
 
 
 @partial(jax.jit, static_argnums=(0, 1, 2, 3))
-def _plan_batch(planner, task, backend, iterations, bar_id, s0, x0, keys, params, levels
-                ) -> PlanResult:
+def _plan_batch(
+    planner, task, backend, iterations, bar_id, s0, x0, keys, params, levels
+) -> PlanResult:
     state = jax.vmap(
         lambda s0, x0, key, params, level: planner.init(
-            task, x0, key, s0=s0, params=params, backend=backend, noise_level=level,
-            iterations=iterations)
+            task,
+            x0,
+            key,
+            s0=s0,
+            params=params,
+            backend=backend,
+            noise_level=level,
+            iterations=iterations,
+        )
     )(s0, x0, keys, params, levels)
     step = jax.vmap(planner.step)
 
     def body(state, i):
         state = step(state)
         # A no-op on the host unless a bar is open (bar id 0 means none).
-        jax.lax.cond(bar_id > 0, lambda: jax.debug.callback(_advance, bar_id, i),
-                     lambda: None)
+        jax.lax.cond(bar_id > 0, lambda: jax.debug.callback(_advance, bar_id, i), lambda: None)
         return state, state.best_cost
 
     final, history = jax.lax.scan(body, state, jnp.arange(iterations))

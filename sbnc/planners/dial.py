@@ -30,19 +30,21 @@ class DIAL(Planner):
 
     name = "dial"
 
-    def noise_schedule(self, sigma0: jax.Array, iteration: jax.Array, iterations: int,
-                       num_knots: int) -> jax.Array:
+    def noise_schedule(
+        self, sigma0: jax.Array, iteration: jax.Array, iterations: int, num_knots: int
+    ) -> jax.Array:
         """The per-knot standard deviation at ``iteration`` of ``iterations``, shape (K,)."""
         h = jnp.arange(num_knots, dtype=jnp.float32)
         return sigma0 * jnp.exp(
-            -iteration / (self.beta1 * iterations)
-            - (num_knots - 1 - h) / (self.beta2 * num_knots)
+            -iteration / (self.beta1 * iterations) - (num_knots - 1 - h) / (self.beta2 * num_knots)
         )
 
     def sampling_std(self, state: PlannerState) -> jax.Array:
-        return self.noise_schedule(state.noise_level, state.iteration, state.budget,
-                                   state.task.num_knots)[:, None]
+        return self.noise_schedule(
+            state.noise_level, state.iteration, state.budget, state.task.num_knots
+        )[:, None]
 
-    def update(self, state: PlannerState, proposal: Proposal, candidates: jax.Array,
-               costs: jax.Array) -> tuple[jax.Array, None]:
+    def update(
+        self, state: PlannerState, proposal: Proposal, candidates: jax.Array, costs: jax.Array
+    ) -> tuple[jax.Array, None]:
         return mppi_mean(proposal, candidates, costs, self.temperature), None

@@ -52,8 +52,9 @@ class MBD(Planner):
         i = jnp.maximum(state.budget - state.iteration, 1)
         return self.sigmas(state.noise_level, state.budget)[i]
 
-    def update(self, state: PlannerState, proposal: Proposal, candidates: jax.Array,
-               costs: jax.Array) -> tuple[jax.Array, None]:
+    def update(
+        self, state: PlannerState, proposal: Proposal, candidates: jax.Array, costs: jax.Array
+    ) -> tuple[jax.Array, None]:
         rewards = -costs[1:]
         finite = jnp.isfinite(rewards)
         count = jnp.maximum(jnp.sum(finite), 1)

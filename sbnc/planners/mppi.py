@@ -28,6 +28,7 @@ class MPPI(Planner):
     def sampling_std(self, state: PlannerState) -> jax.Array:
         return noise_std(state.noise_level, 0.0, state.task.num_knots)[:, None]
 
-    def update(self, state: PlannerState, proposal: Proposal, candidates: jax.Array,
-               costs: jax.Array) -> tuple[jax.Array, None]:
+    def update(
+        self, state: PlannerState, proposal: Proposal, candidates: jax.Array, costs: jax.Array
+    ) -> tuple[jax.Array, None]:
         return mppi_mean(proposal, candidates, costs, self.temperature), None

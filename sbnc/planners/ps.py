@@ -23,7 +23,8 @@ class PredictiveSampling(Planner):
     def sampling_std(self, state: PlannerState) -> jax.Array:
         return noise_std(state.noise_level, 0.0, state.task.num_knots)[:, None]
 
-    def update(self, state: PlannerState, proposal: Proposal, candidates: jax.Array,
-               costs: jax.Array) -> tuple[jax.Array, None]:
+    def update(
+        self, state: PlannerState, proposal: Proposal, candidates: jax.Array, costs: jax.Array
+    ) -> tuple[jax.Array, None]:
         # The iterate is candidate 0, so an all-worse (or all non-finite) draw keeps it.
         return candidates[jnp.argmin(costs)], None

@@ -45,8 +45,10 @@ KEEP_FIRST_ACTIONS = ((1.0, 1.0), *(a for a in DEFAULT_ACTIONS if a != (1.0, 1.0
 """A with the action that keeps (theta, psi) first: with ``first_play`` set, the first
 untried action of a node is then "keep the noise", so a deep path is an SBPC chain that
 branches where keeping stops paying."""
-FINE_KEEP_FIRST_ACTIONS = ((1.0, 1.0), *(
-    a for a in itertools.product(FINE_LEVELS, FINE_LEVELS) if a != (1.0, 1.0)))
+FINE_KEEP_FIRST_ACTIONS = (
+    (1.0, 1.0),
+    *(a for a in itertools.product(FINE_LEVELS, FINE_LEVELS) if a != (1.0, 1.0)),
+)
 """{0.5, 1, 2}^2 with the keep action first."""
 ACTION_ORDERINGS = ("immediate", "literal")
 NOISE_READINGS = ("std", "variance")
@@ -109,8 +111,10 @@ def sample_split(num_samples: int, num_actions: int, default: int, share: float)
         (A,) sample counts summing to N.
     """
     if num_samples < num_actions:
-        raise ValueError(f"batched expansion needs num_samples >= {num_actions} (one sample "
-                         f"per action), got {num_samples}")
+        raise ValueError(
+            f"batched expansion needs num_samples >= {num_actions} (one sample "
+            f"per action), got {num_samples}"
+        )
     others = num_actions - 1
     keep = min(max(round(share * num_samples), 1), num_samples - others)
     if others == 0:
@@ -225,18 +229,24 @@ class SBNC(Planner):
             return len(pair) == 2 and all(0 < a < math.inf for a in pair)
 
         if not self.actions or not all(positive_pair(a) for a in self.actions):
-            raise ValueError(f"actions must be (a1, a2) pairs of positive finite scales, got "
-                             f"{self.actions!r}")
+            raise ValueError(
+                f"actions must be (a1, a2) pairs of positive finite scales, got {self.actions!r}"
+            )
         if not positive_pair(self.rollout_action):
-            raise ValueError(f"rollout_action must be a positive finite pair, got "
-                             f"{self.rollout_action!r}")
+            raise ValueError(
+                f"rollout_action must be a positive finite pair, got {self.rollout_action!r}"
+            )
         (t_lo, t_hi), (p_lo, p_hi) = self.theta_range, self.psi_range
         if not (0 < t_lo <= self.noise_level <= t_hi < math.inf):
-            raise ValueError(f"need 0 < theta_range[0] <= noise_level <= theta_range[1] < inf, "
-                             f"got {self.theta_range} and {self.noise_level}")
+            raise ValueError(
+                f"need 0 < theta_range[0] <= noise_level <= theta_range[1] < inf, "
+                f"got {self.theta_range} and {self.noise_level}"
+            )
         if not (0 <= p_lo <= self.psi0 <= p_hi < math.inf):
-            raise ValueError(f"need 0 <= psi_range[0] <= psi0 <= psi_range[1] < inf, got "
-                             f"{self.psi_range} and {self.psi0}")
+            raise ValueError(
+                f"need 0 <= psi_range[0] <= psi0 <= psi_range[1] < inf, got "
+                f"{self.psi_range} and {self.psi0}"
+            )
         if not self.temperature > 0:
             raise ValueError(f"temperature must be positive, got {self.temperature}")
         if not self.ucb_c >= 0:
@@ -244,37 +254,46 @@ class SBNC(Planner):
         if self.backup not in tree_lib.BACKUPS:
             raise ValueError(f"backup must be one of {tree_lib.BACKUPS}, got {self.backup!r}")
         if self.first_play is not None and not 0 <= self.first_play < math.inf:
-            raise ValueError(f"first_play must be None or a finite number >= 0, got "
-                             f"{self.first_play}")
+            raise ValueError(
+                f"first_play must be None or a finite number >= 0, got {self.first_play}"
+            )
         if self.widening is not None and not (
-                len(self.widening) == 2 and 0 < self.widening[0] < math.inf
-                and 0 <= self.widening[1] <= 1):
-            raise ValueError(f"widening must be None or (k > 0, 0 <= alpha <= 1), got "
-                             f"{self.widening!r}")
-        if self.max_depth is not None and not (isinstance(self.max_depth, int)
-                                               and self.max_depth >= 1):
+            len(self.widening) == 2
+            and 0 < self.widening[0] < math.inf
+            and 0 <= self.widening[1] <= 1
+        ):
+            raise ValueError(
+                f"widening must be None or (k > 0, 0 <= alpha <= 1), got {self.widening!r}"
+            )
+        if self.max_depth is not None and not (
+            isinstance(self.max_depth, int) and self.max_depth >= 1
+        ):
             raise ValueError(f"max_depth must be None or an integer >= 1, got {self.max_depth}")
         if not 0 <= self.anneal < math.inf:
             raise ValueError(f"anneal must be a finite number >= 0, got {self.anneal}")
         if self.theta_floor is not None and not 0 < self.theta_floor <= 1:
             raise ValueError(f"theta_floor must be None or in (0, 1], got {self.theta_floor}")
         if self.noise_reading not in NOISE_READINGS:
-            raise ValueError(f"noise_reading must be one of {NOISE_READINGS}, got "
-                             f"{self.noise_reading!r}")
+            raise ValueError(
+                f"noise_reading must be one of {NOISE_READINGS}, got {self.noise_reading!r}"
+            )
         if self.expansion not in EXPANSIONS:
             raise ValueError(f"expansion must be one of {EXPANSIONS}, got {self.expansion!r}")
         if not 0 < self.default_share < 1:
             raise ValueError(f"default_share must be in (0, 1), got {self.default_share}")
         if self.expansion == "batched":
             if self.rollout_depth or self.first_play is not None or self.widening:
-                raise ValueError("batched expansion expands every action of a leaf at once: "
-                                 "it takes no rollout_depth, first_play or widening")
+                raise ValueError(
+                    "batched expansion expands every action of a leaf at once: "
+                    "it takes no rollout_depth, first_play or widening"
+                )
             sample_split(self.num_samples, len(self.actions), 0, self.default_share)
         if not (isinstance(self.rollout_depth, int) and self.rollout_depth >= 0):
             raise ValueError(f"rollout_depth must be an integer >= 0, got {self.rollout_depth}")
         if self.action_ordering not in ACTION_ORDERINGS:
-            raise ValueError(f"action_ordering must be one of {ACTION_ORDERINGS}, got "
-                             f"{self.action_ordering!r}")
+            raise ValueError(
+                f"action_ordering must be one of {ACTION_ORDERINGS}, got {self.action_ordering!r}"
+            )
 
     def scorer(self) -> tree_lib.Scorer:
         """The selection rule: Alg. 1's UCB, optionally with first-play urgency and widening."""
@@ -307,8 +326,9 @@ class SBNC(Planner):
             root_theta = state.aux.tree.data.theta[tree_lib.ROOT]
             theta = jnp.maximum(theta, root_theta * self.theta_floor * math.exp(-self.anneal))
         psi = jnp.clip(z.psi * scale[1], *self.psi_range)
-        step_theta, step_psi = (theta, psi) if self.action_ordering == "immediate" else (
-            z.theta, z.psi)
+        step_theta, step_psi = (
+            (theta, psi) if self.action_ordering == "immediate" else (z.theta, z.psi)
+        )
         if self.noise_reading == "variance":
             step_theta, step_psi = jnp.sqrt(step_theta), step_psi / 2
         # A trailing axis broadcasts over the knots: (K,) for one action, (A, K) for all.
@@ -324,8 +344,7 @@ class SBNC(Planner):
         with ``rollout_action``. Batched expansion draws each child's share of the
         samples with that child's noise.
         """
-        visit = search_lib.next_visit(state.aux, self.scorer(), self.rollout_depth,
-                                      self.max_depth)
+        visit = search_lib.next_visit(state.aux, self.scorer(), self.rollout_depth, self.max_depth)
         z = visit.data
         num_actions = len(self.actions)
         if self.expansion == "batched":
@@ -333,21 +352,26 @@ class SBNC(Planner):
             theta, psi, std = self._noise(state, z, jnp.asarray(self.actions, jnp.float32).T)
             counts = sample_split(self.num_samples, num_actions, 0, self.default_share)
             per_sample = jnp.repeat(std, counts, axis=0, total_repeat_length=self.num_samples)
-            return Proposal(z.x, per_sample[:, :, None], keys[-1], keys[0],
-                            Selection(visit, theta, psi, keys[0:2 * num_actions:2]))
+            return Proposal(
+                z.x,
+                per_sample[:, :, None],
+                keys[-1],
+                keys[0],
+                Selection(visit, theta, psi, keys[0 : 2 * num_actions : 2]),
+            )
         key, noise_key = _child_keys(z.key, visit.action, num_actions)
         scale = jnp.asarray(self.actions, jnp.float32)[visit.action]
         if self.rollout_depth > 0:
             rollout_key, rollout_noise = _child_keys(z.key, 0, 1)
             key = jnp.where(visit.rolling, rollout_key, key)
             noise_key = jnp.where(visit.rolling, rollout_noise, noise_key)
-            scale = jnp.where(visit.rolling, jnp.asarray(self.rollout_action, jnp.float32),
-                              scale)
+            scale = jnp.where(visit.rolling, jnp.asarray(self.rollout_action, jnp.float32), scale)
         theta, psi, std = self._noise(state, z, scale)
         return Proposal(z.x, std[:, None], noise_key, key, Selection(visit, theta, psi))
 
-    def update(self, state: PlannerState, proposal: Proposal, candidates: Array,
-               costs: Array) -> tuple[Array, SearchState]:
+    def update(
+        self, state: PlannerState, proposal: Proposal, candidates: Array, costs: Array
+    ) -> tuple[Array, SearchState]:
         """The MPPI mean from x(z), then the search records the new node(s) or rollout step.
 
         Beyond the tree's capacity a step still evaluates the selected transition (and
@@ -357,14 +381,20 @@ class SBNC(Planner):
         selection = proposal.context
         if self.expansion == "batched":
             return self._update_batched(state, proposal, candidates, costs)
-        z_next = NodeData(mppi_mean(proposal, candidates, costs, self.temperature),
-                          selection.theta, selection.psi, proposal.next_key)
-        search = search_lib.record_visit(state.aux, selection.visit, z_next, jnp.min(costs),
-                                         costs[0], self.rollout_depth)
+        z_next = NodeData(
+            mppi_mean(proposal, candidates, costs, self.temperature),
+            selection.theta,
+            selection.psi,
+            proposal.next_key,
+        )
+        search = search_lib.record_visit(
+            state.aux, selection.visit, z_next, jnp.min(costs), costs[0], self.rollout_depth
+        )
         return z_next.x, search
 
-    def _update_batched(self, state: PlannerState, proposal: Proposal, candidates: Array,
-                        costs: Array) -> tuple[Array, SearchState]:
+    def _update_batched(
+        self, state: PlannerState, proposal: Proposal, candidates: Array, costs: Array
+    ) -> tuple[Array, SearchState]:
         """Each child's MPPI mean over its own samples; all children join the tree."""
         selection = proposal.context
         num_actions = len(self.actions)
@@ -379,6 +409,7 @@ class SBNC(Planner):
 
         xs, child_costs = jax.vmap(child)(jnp.arange(num_actions))
         children = NodeData(xs, selection.theta, selection.psi, selection.keys)
-        search = search_lib.record_children(state.aux, selection.visit.node, children,
-                                            child_costs, costs[0])
+        search = search_lib.record_children(
+            state.aux, selection.visit.node, children, child_costs, costs[0]
+        )
         return xs[jnp.argmin(child_costs)], search

@@ -34,5 +34,11 @@ def get_task(name: str, **kwargs: Any) -> Task:
 
 
 __all__ = [
-    "TASK_NAMES", "ModelParams", "SimState", "Task", "TaskProtocol", "Trajectory", "get_task",
+    "TASK_NAMES",
+    "ModelParams",
+    "SimState",
+    "Task",
+    "TaskProtocol",
+    "Trajectory",
+    "get_task",
 ]
