@@ -68,6 +68,31 @@ class PriorNet(nn.Module):
         self.register_buffer("u_min", torch.full((nu,), -torch.inf))
         self.register_buffer("u_max", torch.full((nu,), torch.inf))
 
+    @staticmethod
+    def state_shapes(
+        state_dim: int, num_knots: int, nu: int, hidden: Sequence[int]
+    ) -> dict[str, tuple[int, ...]]:
+        """The shape of every state dict entry of a network of these sizes.
+
+        What :meth:`state_dict` of ``PriorNet(state_dim, num_knots, nu, hidden)`` holds,
+        computed without building (and allocating) the network, so a checkpoint's tensors
+        can be checked against its stated sizes before anything is allocated.
+        """
+        widths = (state_dim, *hidden, num_knots * nu)
+        shapes: dict[str, tuple[int, ...]] = {}
+        for i, (a, b) in enumerate(itertools.pairwise(widths)):
+            shapes[f"layers.{i}.weight"] = (b, a)
+            shapes[f"layers.{i}.bias"] = (b,)
+        shapes.update(
+            state_mean=(state_dim,),
+            state_std=(state_dim,),
+            nominal=(num_knots, nu),
+            scale=(nu,),
+            u_min=(nu,),
+            u_max=(nu,),
+        )
+        return shapes
+
     def reset(self, generator: torch.Generator) -> None:
         """Initialise the weights: PyTorch's default scheme, the last layer zero (eq. (11)).
 

@@ -4,10 +4,56 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from sbnc.io import write_atomic
+
+if TYPE_CHECKING:
+    from matplotlib.axes import Axes
+
+BAND_ALPHA = 0.12
+"""Opacity of a band's tint: light enough that two or three overlapping bands stay apart."""
+BAND_HATCHES = ("////", "\\\\\\\\", "....", "||||", "----", "++++")
+"""Hatching of the first, second, ... band (each curve's own, so overlaps read as both)."""
+TICK_MANTISSAS = (
+    (1.0,),
+    (1.0, 2.0, 5.0),
+    (1.0, 1.5, 2.0, 3.0, 5.0, 7.0),
+    (1.0, 1.5, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0, 9.0),
+)
+"""Candidate log-axis tick mantissas, coarse to fine: the first that puts at least three
+ticks inside the axis is used (1, 1.5, 2, 3 on a 1-3 range), labelled as plain numbers."""
+
+
+def _readable_log_ticks(ax: Axes) -> None:
+    """Plain-number ticks (0.8, 1, 1.5, 2, 3) on a log y axis instead of 9x10^-1.
+
+    Cost curves span under a decade in most figures, where the default log locator
+    leaves one labelled decade and labels minor ticks in scientific notation. Ticks are
+    picked from :data:`TICK_MANTISSAS` per decade, coarse to fine, and labelled as plain
+    numbers; a range too narrow for even the finest mantissas gets evenly spaced ticks.
+    """
+    from matplotlib.ticker import FixedLocator, FuncFormatter, MaxNLocator, NullFormatter
+
+    lo, hi = ax.get_ylim()
+    if not (np.isfinite(lo) and np.isfinite(hi) and 0 < lo < hi):
+        return
+    decades = np.arange(np.floor(np.log10(lo)), np.ceil(np.log10(hi)) + 1)
+    ticks: np.ndarray = np.array([])
+    for mantissas in TICK_MANTISSAS:
+        candidates = np.array([m * 10.0**d for d in decades for m in mantissas])
+        inside = candidates[(candidates >= lo) & (candidates <= hi)]
+        if len(inside) >= 3 or (mantissas == (1.0,) and len(inside) >= 2):
+            ticks = inside
+            break
+    if len(ticks) < 3:
+        ticks = MaxNLocator(nbins=4).tick_values(lo, hi)
+        ticks = ticks[(ticks >= lo) & (ticks <= hi) & (ticks > 0)]
+    ax.yaxis.set_major_locator(FixedLocator(ticks))
+    ax.yaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:.6g}"))
+    ax.yaxis.set_minor_formatter(NullFormatter())
 
 
 def plot_cost_curves(
@@ -29,31 +75,59 @@ def plot_cost_curves(
         title: optional figure title.
         band: "std" for mean +- one standard deviation, "ci95" for a 95% interval of
             the mean (1.96 standard errors), "none" for lines only.
-        log_y: logarithmic y axis.
+        log_y: logarithmic y axis (linear if no plotted value is positive and finite).
     """
     # The object-oriented API draws without pyplot, so no global backend is chosen and no
     # figure is registered with a GUI manager.
+    from matplotlib.colors import to_rgba
     from matplotlib.figure import Figure
+    from matplotlib.ticker import MaxNLocator
 
     fig = Figure(figsize=(6.4, 4.0), dpi=120)
     ax = fig.subplots()
-    for name, values in curves.items():
+    drawn: list[np.ndarray] = []  # every plotted value, for the y axis's limits
+    for i, (name, values) in enumerate(curves.items()):
         runs = np.atleast_2d(np.asarray(values, dtype=float))
         mean = runs.mean(axis=0)
         x = np.arange(1, runs.shape[1] + 1)
-        (line,) = ax.plot(x, mean, label=name, lw=1.8)
+        (line,) = ax.plot(x, mean, label=name, lw=1.8, zorder=3)
+        drawn.append(mean)
         if band != "none" and runs.shape[0] > 1:
             spread = runs.std(axis=0)
             if band == "ci95":
                 spread = 1.96 * spread / np.sqrt(runs.shape[0])
-            ax.fill_between(x, mean - spread, mean + spread, color=line.get_color(), alpha=0.2)
+            color = line.get_color()
+            # Overlapping bands stay apart: each is a light tint with its own hatching
+            # and its edges drawn in its line's colour, so where two overlap both edges
+            # and both hatchings show instead of one blended block.
+            ax.fill_between(
+                x,
+                mean - spread,
+                mean + spread,
+                facecolor=to_rgba(color, BAND_ALPHA),
+                edgecolor=to_rgba(color, 0.45),
+                hatch=BAND_HATCHES[i % len(BAND_HATCHES)],
+                linewidth=0.0,
+                zorder=1,
+            )
+            for edge in (mean - spread, mean + spread):
+                ax.plot(x, edge, color=color, lw=0.8, alpha=0.8, zorder=2)
+                drawn.append(edge)
+    # Iterations are whole numbers: ticks at 1-2-5 steps (0, 20, ..., 100), never 2.5.
+    ax.xaxis.set_major_locator(MaxNLocator(integer=True, steps=[1, 2, 5, 10]))
     ax.set_xlabel(xlabel)
     ax.set_ylabel(ylabel)
-    if log_y:
+    values = np.concatenate(drawn) if drawn else np.array([])
+    values = values[np.isfinite(values)]
+    if not values.size:  # every run diverged (inf costs): an empty axis, not an error
+        ax.set_ylim(0.0, 1.0)
+    elif log_y and (values > 0).any():  # a log axis needs a positive value to show
         ax.set_yscale("log")
+        _readable_log_ticks(ax)
     if title:
         ax.set_title(title)
     ax.grid(alpha=0.3)
-    ax.legend()
+    if curves:
+        ax.legend()
     fig.tight_layout()
     write_atomic(path, lambda f: fig.savefig(f, format="png"))

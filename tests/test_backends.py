@@ -14,23 +14,27 @@ from __future__ import annotations
 
 import copy
 import os
+import subprocess
+import sys
 
 import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
 import pytest
-from mujoco import mjx
 
 from sbnc.backends import (
     BACKEND_NAMES,
     Backend,
     CBackend,
     MJXBackend,
+    count_divergences,
     default_backend,
+    divergence_counts,
     get_backend,
 )
 from sbnc.backends import c as c_backend
+from sbnc.diagnostics import mjx
 from sbnc.planners.mppi import MPPI
 from sbnc.tasks import SimState, TaskProtocol, get_task
 from sbnc.tasks.crane import Crane
@@ -308,3 +312,81 @@ def test_diverging_rollout_is_reported_as_nan(pendulum):
     assert np.isnan(traj.qpos[1]).all() and np.isnan(traj.qvel[1]).all()
     costs = jax.vmap(jax.vmap(pendulum.trajectory_cost))(traj)
     assert np.isfinite(costs[0]).all() and np.isnan(costs[1]).all()
+
+
+def test_diverging_rollouts_are_counted_not_printed(pendulum, capfd, tmp_path, monkeypatch):
+    """MuJoCo's per-rollout warning is silenced while rollouts run and counted instead."""
+    monkeypatch.chdir(tmp_path)  # MuJoCo's default handler would write MUJOCO_LOG.TXT here
+    handler = mujoco.get_mju_user_warning()
+    s0 = SimState(jnp.zeros((2, 1)), jnp.array([[0.0], [1e11]]))
+    controls = jnp.zeros((3, pendulum.horizon_steps, pendulum.nu))
+    params = jax.tree.map(lambda a: jnp.stack([a, a]), pendulum.nominal_params())
+    before = divergence_counts()
+    for threads in (1, 2):
+        backend = CBackend(threads=threads)
+        with count_divergences() as outer:
+            with count_divergences() as inner:
+                traj = jit_rollout(backend, pendulum)(s0, params, controls)
+                np.asarray(traj.qpos)
+            assert (inner.rollouts, inner.diverged) == (6, 3)
+            assert inner.summary() == "3 of 6 rollouts diverged" == str(inner)
+            assert inner.warnings == 3 and "QVEL" in inner.first_warning
+            finite = SimState(jnp.zeros((2, 1)), jnp.zeros((2, 1)))
+            np.asarray(jit_rollout(backend, pendulum)(finite, params, controls).qpos)
+        assert (outer.rollouts, outer.diverged) == (12, 3)
+        assert (inner.rollouts, inner.diverged) == (6, 3)  # closed: no longer counts
+    after = divergence_counts()
+    assert (after.rollouts - before.rollouts, after.diverged - before.diverged) == (24, 6)
+    captured = capfd.readouterr()
+    assert "WARNING" not in captured.out + captured.err
+    assert not (tmp_path / "MUJOCO_LOG.TXT").exists()
+    assert mujoco.get_mju_user_warning() is handler  # the previous handler is back
+    # Outside the library's rollouts MuJoCo's own handler speaks as before.
+    data = mujoco.MjData(pendulum.mj_model)
+    data.qvel[:] = 1e11
+    mujoco.mj_step(pendulum.mj_model, data)
+    if handler is None:
+        captured = capfd.readouterr()
+        assert "WARNING" in captured.out + captured.err
+
+
+def _run_python(code: str) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=240, check=False
+    )
+
+
+def test_import_mjx_is_quiet_and_leaves_no_trace():
+    code = """
+import builtins, sys, warnings
+import mujoco
+import scipy.sparse, scipy.special  # MJX's dependencies add their own warning filters
+state = (list(sys.meta_path), builtins.print, sys.stdout, sys.stderr, list(warnings.filters),
+         mujoco.get_mju_user_warning())
+from sbnc.diagnostics import import_mjx, mjx as lazy
+quiet = import_mjx()
+import mujoco.mjx
+import mujoco.mjx.warp
+from mujoco import mjx
+assert quiet is lazy is mjx is mujoco.mjx is sys.modules["mujoco.mjx"], "one module"
+assert mjx.warp is sys.modules["mujoco.mjx.warp"] and mjx.warp.WARP_INSTALLED is False
+assert "print" not in vars(mjx.warp), "the no-op print is removed"
+after = (list(sys.meta_path), builtins.print, sys.stdout, sys.stderr, list(warnings.filters),
+         mujoco.get_mju_user_warning())
+assert after == state, "global state changed"
+model = mujoco.MjModel.from_xml_string(
+    "<mujoco><worldbody><body><joint type='hinge'/><geom size='0.1'/></body></worldbody></mujoco>"
+)
+m = mjx.put_model(model)
+d = mjx.step(m, mjx.make_data(m).replace(qvel=mjx.make_data(m).qvel + 1.0))
+assert abs(float(d.qpos[0]) - model.opt.timestep) < 1e-6, d.qpos
+"""
+    result = _run_python(code)
+    assert result.returncode == 0, result.stderr[-2000:]
+    assert result.stdout == "" and result.stderr == ""
+
+
+def test_importing_the_library_prints_nothing():
+    result = _run_python("import sbnc, sbnc.planners, sbnc.tasks, sbnc.backends, sbnc.diagnostics")
+    assert result.returncode == 0, result.stderr[-2000:]
+    assert result.stdout == "" and result.stderr == ""

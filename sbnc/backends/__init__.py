@@ -5,6 +5,10 @@ and costs never depend on the engine that produced them. ``mjx`` runs MuJoCo MJX
 the jitted program (the choice on an accelerator); ``c`` runs MuJoCo's C engine on the
 host's cores through a callback (the choice on a CPU, where it is faster and where
 vmapped MJX rollouts of contact-rich models can deadlock XLA's CPU runtime).
+
+The C backend counts its diverging rollouts instead of letting MuJoCo print a warning per
+rollout; :func:`count_divergences` and :func:`divergence_counts` (from
+:mod:`sbnc.diagnostics`) read the tally.
 """
 
 from __future__ import annotations
@@ -14,6 +18,7 @@ import jax
 from sbnc.backends.base import Backend
 from sbnc.backends.c import CBackend
 from sbnc.backends.mjx import MJXBackend
+from sbnc.diagnostics import count_divergences, divergence_counts
 
 BACKEND_NAMES: tuple[str, ...] = ("auto", "mjx", "c")
 
@@ -42,4 +47,13 @@ def default_backend() -> Backend:
     return get_backend("auto")
 
 
-__all__ = ["BACKEND_NAMES", "Backend", "CBackend", "MJXBackend", "default_backend", "get_backend"]
+__all__ = [
+    "BACKEND_NAMES",
+    "Backend",
+    "CBackend",
+    "MJXBackend",
+    "count_divergences",
+    "default_backend",
+    "divergence_counts",
+    "get_backend",
+]

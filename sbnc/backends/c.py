@@ -21,6 +21,13 @@ The thread pools and per-model caches are process-wide and created on first use;
 :func:`release` (or :meth:`CBackend.close`) shuts the pools down and empties the caches,
 and the next rollout creates them again.
 
+A diverging rollout makes MuJoCo warn ("Nan, Inf or huge value in QACC at DOF ..."), which
+it would print (and log to ``MUJOCO_LOG.TXT``) once per rollout. The warnings are silenced
+while the rollouts run (:func:`sbnc.diagnostics.mujoco_warnings_silenced`, the previous
+handler restored after) and every batch's rollouts and diverged rollouts are counted
+(:func:`sbnc.diagnostics.record_rollouts`), for a command to report as one line through
+:func:`~sbnc.diagnostics.count_divergences`.
+
 Where MuJoCo's C and MJX implementations differ, so do the backends: under the
 ``implicitfast`` integrator the C engine keeps only the velocity derivatives within one
 kinematic tree, so actuators or tendons that join two trees (the crane's cable between
@@ -43,6 +50,7 @@ import mujoco
 import numpy as np
 from mujoco import rollout as mj_rollout
 
+from sbnc import diagnostics
 from sbnc.tasks.base import ModelParams, SimState, TaskProtocol, Trajectory
 
 _FULL = mujoco.mjtState.mjSTATE_FULLPHYSICS.value
@@ -323,24 +331,29 @@ def _host_rollout(
         with pool.lock:
             if pool.closed:  # released while this call waited: take the new pool
                 continue
-            pool.rollout.rollout(
-                models,
-                datas,
-                state0,
-                ctrl,
-                control_spec=_CTRL,
-                skip_checks=True,
-                nstep=horizon,
-                state=state,
-                sensordata=sensordata,
-            )
+            # MuJoCo warns once per diverging rollout; counted, not printed.
+            with diagnostics.mujoco_warnings_silenced():
+                pool.rollout.rollout(
+                    models,
+                    datas,
+                    state0,
+                    ctrl,
+                    control_spec=_CTRL,
+                    skip_checks=True,
+                    nstep=horizon,
+                    state=state,
+                    sensordata=sensordata,
+                )
             break
 
     out = np.concatenate(
         [state[..., engine.qpos_at : engine.qvel_at + model.nv], sensordata], axis=-1
     ).astype(np.float32)
     dt = np.repeat([m.opt.timestep for m in world_models], batch)
-    out[_failed(engine, dt, state)] = np.nan
+    failed = _failed(engine, dt, state)
+    diverged = failed | ~np.isfinite(out).all(axis=(1, 2))
+    out[failed] = np.nan
+    diagnostics.record_rollouts(nseq, int(diverged.sum()))
     return out.reshape(*world_shape, batch, horizon, -1)
 
 

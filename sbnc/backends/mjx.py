@@ -5,16 +5,24 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import jax
-from mujoco import mjx
 
+from sbnc.diagnostics import mjx
 from sbnc.tasks.base import ModelParams, SimState, TaskProtocol, Trajectory
 
 
 @dataclass(frozen=True)
 class MJXBackend:
-    """Roll out open-loop control sequences with MJX (jit-, vmap- and GPU-friendly)."""
+    """Roll out open-loop control sequences with MJX (jit-, vmap- and GPU-friendly).
+
+    Attributes:
+        name: the backend's name.
+        unroll: physics steps per iteration of the rollout's loop (``lax.scan``'s unroll):
+            on a GPU each loop iteration costs launches and a loop-condition sync, so
+            unrolling trades compile time for fewer of them. 1 is the plain loop.
+    """
 
     name: str = "mjx"
+    unroll: int = 1
 
     def rollout(
         self, task: TaskProtocol, params: ModelParams, s0: SimState, controls: jax.Array
@@ -38,6 +46,6 @@ class MJXBackend:
                 data = mjx.step(model, data.replace(ctrl=u))
                 return data, Trajectory(data.qpos, data.qvel, data.sensordata, u)
 
-            return jax.lax.scan(body, data0, ctrl_seq)[1]
+            return jax.lax.scan(body, data0, ctrl_seq, unroll=self.unroll)[1]
 
         return jax.vmap(one)(controls)
