@@ -39,6 +39,16 @@ for stage in "$@"; do
     bench-selfplay) run capped BENCH_SELFPLAY python3 benchmarks/bench_selfplay.py --states 1024 --batch-size 1024 \
                       --iterations 100 --samples 64 --device cuda --repeats 1 \
                       --json "$OUT/res/bench_selfplay.json" ;;
+    cube-reach) run capped CUBE_REACH python3 benchmarks/cube_reach.py --task cube --planner sbnc-paper \
+                  --iterations 300 --samples 256 --seeds 4 --json "$OUT/res/cube_reach.json" ;;
+    ablation-cube) run capped ABLATION_CUBE python3 benchmarks/sbnc_ablation.py --tasks cube \
+                     --thetas 0.075 0.3 1.2 --seeds 3 --variants ${ABLATION_VARIANTS:-paper fpu_max std_fpu_max} \
+                     --json "$OUT/res/ablation_cube.json" ;;
+    bench-latency) run capped BENCH_LATENCY python3 benchmarks/bench_latency.py --tasks crane \
+                     --samples 128 1024 --batch 1 64 --unroll 1 4 --profile \
+                     --xla-flags "" "--xla_gpu_enable_command_buffer=" --json "$OUT/res/bench_latency.json" ;;
+    table1-part) run capped TABLE1 python3 -m sbnc_cli table1 --preset paper --task "$TABLE1_TASK" \
+                   --planners $TABLE1_PLANNERS --out "$OUT/res/table1-$TABLE1_TASK-$TABLE1_NAME" ;;
     pack) tar czf "$OUT/res.tgz" -C "$OUT" res && rm -rf "$OUT/res" ;;
     *) echo "unknown stage $stage"; exit 2 ;;
   esac

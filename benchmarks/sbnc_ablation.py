@@ -26,6 +26,8 @@ from sbnc.io import write_json
 from sbnc.planners.sbnc import FINE_KEEP_FIRST_ACTIONS, KEEP_FIRST_ACTIONS
 
 FPU: dict[str, Any] = {"first_play": 0.2, "actions": KEEP_FIRST_ACTIONS}
+# MBD's weights with MBD's published temperature (tau = 0.1 on standardised rewards).
+STD: dict[str, Any] = {"weights": "standardized", "temperature": 0.1}
 VARIANTS: dict[str, dict[str, Any]] = {
     "paper": {},
     "c1": {"ucb_c": 1.0},
@@ -44,6 +46,28 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "variance_anneal_fpu_max": {**FPU, "backup": "max", "anneal": 3.0, "noise_reading": "variance"},
     "batched_max": {"expansion": "batched", "backup": "max", "actions": KEEP_FIRST_ACTIONS},
     "batched_max_anneal": {
+        "expansion": "batched",
+        "backup": "max",
+        "anneal": 3.0,
+        "actions": KEEP_FIRST_ACTIONS,
+    },
+    "std_fpu_max": {**FPU, **STD, "backup": "max"},
+    "std_fpu_max_anneal": {**FPU, **STD, "backup": "max", "anneal": 3.0},
+    "std_fpu_max_anneal_floor": {**FPU, **STD, "backup": "max", "anneal": 3.0, "theta_floor": 0.5},
+    "std_fpu": {**FPU, **STD},
+    "std_fpu_anneal": {**FPU, **STD, "anneal": 3.0},
+    "std_fpu_anneal_c0": {**FPU, **STD, "anneal": 3.0, "ucb_c": 0.0},
+    "std_paper": {**STD},
+    "std_paper_max": {**STD, "backup": "max"},
+    "std_batched": {**STD, "expansion": "batched", "actions": KEEP_FIRST_ACTIONS},
+    "std_batched_max": {
+        **STD,
+        "expansion": "batched",
+        "backup": "max",
+        "actions": KEEP_FIRST_ACTIONS,
+    },
+    "std_batched_max_anneal": {
+        **STD,
         "expansion": "batched",
         "backup": "max",
         "anneal": 3.0,

@@ -9,8 +9,8 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 import pytest
-from mujoco import mjx
 
+from sbnc.diagnostics import mjx
 from sbnc.tasks import get_task
 from sbnc.tasks.base import MODELS_DIR, SimState, Trajectory
 from sbnc.tasks.crane import Crane

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from sbnc.tasks import Trajectory, get_task
-from sbnc.tasks.cube import CubeRotation
+from sbnc.tasks.cube import CubeQuarterTurn, CubeRotation
 from sbnc.tasks.geometry import quat_mul, yaw_quat
 
 # The published joint ranges (rad) of the LEAP hand.
@@ -50,7 +50,8 @@ GRASP_XY = np.array([0.11, 0.0])
 
 @pytest.fixture(scope="module")
 def task() -> CubeRotation:
-    return CubeRotation()
+    """The quarter-turn cube: the model and cost tests below read a 90 degree goal."""
+    return CubeQuarterTurn()
 
 
 @pytest.fixture(scope="module")
@@ -265,7 +266,7 @@ def test_orientation_error_for_a_90_degree_offset(task: CubeRotation) -> None:
 
 def test_custom_goal() -> None:
     goal = np.array([2.0, 0.0, 0.0, 0.0])  # normalised by the task
-    custom = CubeRotation(goal_quat=goal)
+    custom = CubeQuarterTurn(goal_quat=goal)
     np.testing.assert_allclose(custom.goal_quat, (1, 0, 0, 0))
     qpos = custom.home_qpos.at[19:23].set(jnp.array([1.0, 0, 0, 0]))
     np.testing.assert_allclose(custom.orientation_error(qpos), 0.0, atol=1e-6)
@@ -313,7 +314,27 @@ def test_costs_on_a_c_engine_trajectory(task: CubeRotation, model: mujoco.MjMode
 def test_horizon_fits_a_quarter_turn_and_the_budget(task: CubeRotation) -> None:
     assert task.horizon_steps <= 100
     assert 0.6 <= task.horizon_steps * task.dt <= 1.0
-    assert get_task("cube").horizon_steps == task.horizon_steps
+    assert get_task("cube_quarter").horizon_steps == task.horizon_steps
+
+
+def test_paper_cube_is_two_quarter_turns_with_twice_the_horizon(task: CubeRotation) -> None:
+    """Table I's cube: the goal is the home orientation turned 180 degrees about the vertical,
+    and the plan has 0.8 s per quarter turn."""
+    half = get_task("cube")
+    assert isinstance(half, CubeRotation) and half.quarter_turns == 2
+    assert half.num_knots == 2 * task.num_knots and half.horizon_steps * half.dt == pytest.approx(
+        1.6
+    )
+    home = half.cube_quat(half.home_qpos)
+    expected = quat_mul(yaw_quat(np.pi), home)
+    assert abs(float(jnp.dot(half.goal_quat, expected))) == pytest.approx(1.0, abs=1e-6)
+    err = half.orientation_error(half.home_qpos)
+    assert float(jnp.sum(err**2)) == pytest.approx(np.pi**2, rel=1e-4)
+    # Halfway, the remaining error is the quarter-turn task's starting error.
+    halfway = half.home_qpos.at[half._quat_idx].set(quat_mul(yaw_quat(np.pi / 2), home))
+    assert float(jnp.sum(half.orientation_error(halfway) ** 2)) == pytest.approx(
+        (np.pi / 2) ** 2, rel=1e-4
+    )
 
 
 def test_nominal_controls_hold_the_grasp(task: CubeRotation, model: mujoco.MjModel) -> None:

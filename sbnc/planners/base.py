@@ -190,6 +190,21 @@ def mppi_weights(costs: Array, temperature: float) -> Array:
     return masked_softmax(-costs / temperature)
 
 
+def standardized_weights(costs: Array, temperature: float) -> Array:
+    """MBD's weights: softmax of the rewards r = -J standardised over the finite ones.
+
+    l_n = (r_n - mean r) / (std r * tau), so the weights do not depend on the cost's scale;
+    non-finite costs get zero weight.
+    """
+    rewards = -costs
+    finite = jnp.isfinite(rewards)
+    count = jnp.maximum(jnp.sum(finite), 1)
+    mean = jnp.sum(jnp.where(finite, rewards, 0.0)) / count
+    var = jnp.sum(jnp.where(finite, (rewards - mean) ** 2, 0.0)) / count
+    logits = (rewards - mean) / (jnp.maximum(jnp.sqrt(var), 1e-4) * temperature)
+    return masked_softmax(logits)
+
+
 def mppi_mean(proposal: Proposal, candidates: Array, costs: Array, temperature: float) -> Array:
     """Eq. (2)-(3): x <- x + sum_i w_i y_i, the MPPI weighted mean of the perturbations.
 

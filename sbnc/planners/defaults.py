@@ -13,8 +13,9 @@ from typing import Any
 TASK_SAMPLES: dict[str, int] = {
     "crane": 128,  # published crane PS uses 8 x 32 randomised rollouts; 128 nominal ones here
     "cube": 128,  # published cube MPPI N = 128
+    "cube_quarter": 128,  # as the cube
     "pendulum": 64,  # test task: small and fast
-    "point_mass": 64,  # test task: small and fast
+    "point_mass": 64,  # Table I's trap task: small and fast
 }
 
 # (task, planner) -> constructor overrides, with the source of each.
@@ -35,6 +36,11 @@ TUNED: dict[tuple[str, str], dict[str, Any]] = {
     # Test tasks: chosen here, the paper's nominal theta0 = 0.3 and lambda = 0.1.
     ("pendulum", "mppi"): {"noise_level": 0.3, "temperature": 0.1},
     ("point_mass", "mppi"): {"noise_level": 0.3, "temperature": 0.1},
+}
+
+# The quarter-turn cube keeps the cube's settings.
+TUNED |= {
+    ("cube_quarter", planner): dict(v) for (task, planner), v in TUNED.items() if task == "cube"
 }
 
 # SBNC: theta0 = 0.3 and psi0 = 1 (the paper's, the class defaults); lambda as the task's

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import jax
 import jax.numpy as jnp
 
-from sbnc.planners.base import Planner, PlannerState, Proposal, masked_softmax, weighted_mean
+from sbnc.planners.base import Planner, PlannerState, Proposal, standardized_weights, weighted_mean
 
 
 @dataclass(frozen=True)
@@ -55,10 +55,5 @@ class MBD(Planner):
     def update(
         self, state: PlannerState, proposal: Proposal, candidates: jax.Array, costs: jax.Array
     ) -> tuple[jax.Array, None]:
-        rewards = -costs[1:]
-        finite = jnp.isfinite(rewards)
-        count = jnp.maximum(jnp.sum(finite), 1)
-        mean = jnp.sum(jnp.where(finite, rewards, 0.0)) / count
-        var = jnp.sum(jnp.where(finite, (rewards - mean) ** 2, 0.0)) / count
-        logits = (rewards - mean) / (jnp.maximum(jnp.sqrt(var), 1e-4) * self.temperature)
-        return weighted_mean(masked_softmax(logits), candidates[1:], proposal.x), None
+        weights = standardized_weights(costs[1:], self.temperature)
+        return weighted_mean(weights, candidates[1:], proposal.x), None

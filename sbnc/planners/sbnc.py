@@ -28,8 +28,8 @@ from sbnc.planners.base import (
     Planner,
     PlannerState,
     Proposal,
-    masked_softmax,
-    mppi_mean,
+    mppi_weights,
+    standardized_weights,
     weighted_mean,
 )
 
@@ -53,6 +53,7 @@ FINE_KEEP_FIRST_ACTIONS = (
 ACTION_ORDERINGS = ("immediate", "literal")
 NOISE_READINGS = ("std", "variance")
 EXPANSIONS = ("single", "batched")
+WEIGHTS = ("mppi", "standardized")
 
 
 class NodeData(NamedTuple):
@@ -191,6 +192,9 @@ class SBNC(Planner):
             split between the children (``default_share`` of them to the first action,
             the rest evenly), so the tree grows |A| nodes per step at equal evaluations.
         default_share: the first action's share of the samples under batched expansion.
+        weights: the inner SBPC step's weights: ``"mppi"`` (eq. (3), softmax(-J / lambda))
+            or ``"standardized"`` (MBD's rule, softmax of standardised rewards over
+            ``temperature``), which does not depend on the scale of the costs.
         rollout_depth: d, rollout steps after each expansion (0: none).
         rollout_action: the (a1, a2) every rollout step applies.
         theta_range: closed interval theta is clipped to (0 < low <= high < inf).
@@ -214,6 +218,7 @@ class SBNC(Planner):
     noise_reading: str = "std"
     expansion: str = "single"
     default_share: float = 0.3
+    weights: str = "mppi"
     rollout_depth: int = 0
     rollout_action: tuple[float, float] = (1.0, 1.0)
     theta_range: tuple[float, float] = (1e-6, 1e3)
@@ -277,6 +282,8 @@ class SBNC(Planner):
             raise ValueError(
                 f"noise_reading must be one of {NOISE_READINGS}, got {self.noise_reading!r}"
             )
+        if self.weights not in WEIGHTS:
+            raise ValueError(f"weights must be one of {WEIGHTS}, got {self.weights!r}")
         if self.expansion not in EXPANSIONS:
             raise ValueError(f"expansion must be one of {EXPANSIONS}, got {self.expansion!r}")
         if not 0 < self.default_share < 1:
@@ -382,7 +389,7 @@ class SBNC(Planner):
         if self.expansion == "batched":
             return self._update_batched(state, proposal, candidates, costs)
         z_next = NodeData(
-            mppi_mean(proposal, candidates, costs, self.temperature),
+            self._mean(proposal.x, candidates, costs[1:]),
             selection.theta,
             selection.psi,
             proposal.next_key,
@@ -391,6 +398,14 @@ class SBNC(Planner):
             state.aux, selection.visit, z_next, jnp.min(costs), costs[0], self.rollout_depth
         )
         return z_next.x, search
+
+    def _mean(self, x: Array, candidates: Array, sample_costs: Array) -> Array:
+        """The weighted mean of the perturbed candidates (``x`` if no cost is finite)."""
+        if self.weights == "standardized":
+            weights = standardized_weights(sample_costs, self.temperature)
+        else:
+            weights = mppi_weights(sample_costs, self.temperature)
+        return weighted_mean(weights, candidates[1:], x)
 
     def _update_batched(
         self, state: PlannerState, proposal: Proposal, candidates: Array, costs: Array
@@ -402,10 +417,8 @@ class SBNC(Planner):
         owner = jnp.asarray(np.repeat(np.arange(num_actions), counts))
 
         def child(j: Array) -> tuple[Array, Array]:
-            mine = owner == j
-            logits = jnp.where(mine, -costs[1:] / self.temperature, -jnp.inf)
-            x = weighted_mean(masked_softmax(logits), candidates[1:], proposal.x)
-            return x, jnp.minimum(costs[0], jnp.min(jnp.where(mine, costs[1:], jnp.inf)))
+            own = jnp.where(owner == j, costs[1:], jnp.inf)
+            return self._mean(proposal.x, candidates, own), jnp.minimum(costs[0], jnp.min(own))
 
         xs, child_costs = jax.vmap(child)(jnp.arange(num_actions))
         children = NodeData(xs, selection.theta, selection.psi, selection.keys)

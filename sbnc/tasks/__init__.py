@@ -10,6 +10,7 @@ from sbnc.tasks.base import ModelParams, SimState, Task, TaskProtocol, Trajector
 _REGISTRY: dict[str, str] = {
     "crane": "sbnc.tasks.crane:Crane",
     "cube": "sbnc.tasks.cube:CubeRotation",
+    "cube_quarter": "sbnc.tasks.cube:CubeQuarterTurn",
     "pendulum": "sbnc.tasks.pendulum:Pendulum",
     "point_mass": "sbnc.tasks.point_mass:PointMass",
 }

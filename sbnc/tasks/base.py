@@ -15,7 +15,8 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
-from mujoco import mjx
+
+from sbnc.diagnostics import mjx
 
 Array = jax.Array
 ModelParams = dict[str, Array]

@@ -1,5 +1,10 @@
 """CubeRotation: turn a cube held on a LEAP-style hand to a goal orientation (Experiment 1).
 
+Two variants: ``cube`` (the paper's benchmark, the cube of Table I) turns the cube two
+quarter turns about the vertical, so a plan passes a plateau after the first quarter turn
+where the paper's cost-to-go is about 10 and ends near 5 when it completes; ``cube_quarter``
+is the single quarter turn this project used first (its results stay in docs/results).
+
 The model (``models/cube.xml``) is a 16-DoF right hand, palm up, with a free cube seated on the
 curled index, middle and ring fingers. Its soft position servos (kp 0.2) make the grasp a
 balance the plan has to keep: costs reward the cube's orientation for matching the goal and
@@ -23,12 +28,12 @@ _POSITION_TOLERANCE = 0.015
 class CubeRotation(Task):
     """Rotate a cube held on the LEAP hand to a goal orientation while keeping it in the grasp.
 
-    Horizon: the default plan is 8 knots of 10 steps (0.8 s at dt = 0.01 s), against the
-    published MPC setting of 4 knots over 0.25 s: the plan is open loop from a fixed s0, so the
-    whole 90 degree turn has to fit in it, and the slow servos (a finger settles on a new
-    set-point with a time constant of (damping 0.05 + kv 0.01) / kp 0.2 = 0.3 s) need about
-    0.8 s for the push and catch of a turn. Knots every 0.1 s (a third of that time constant)
-    keep the search at 128 dimensions and the rollout at 80 steps, inside a budget of 100.
+    Horizon: 0.8 s (8 knots of 10 steps at dt = 0.01 s) per quarter turn, against the
+    published MPC setting of 4 knots over 0.25 s: the plan is open loop from a fixed s0, so
+    every turn has to fit in it, and the slow servos (a finger settles on a new set-point
+    with a time constant of (damping 0.05 + kv 0.01) / kp 0.2 = 0.3 s) need about 0.8 s for
+    the push and catch of a turn. Knots every 0.1 s (a third of that time constant) keep
+    the search at 128 dimensions per quarter turn.
 
     Attributes:
         goal_quat: goal orientation of the cube (w, x, y, z).
@@ -40,17 +45,26 @@ class CubeRotation(Task):
     name = "cube"
     randomized_fields = ("geom_friction",)
 
+    quarter_turns = 2
+    """Quarter turns about the world vertical from the home orientation to the default goal."""
+
     def __init__(
-        self, num_knots: int = 8, steps_per_knot: int = 10, goal_quat: Array | None = None
+        self,
+        num_knots: int | None = None,
+        steps_per_knot: int = 10,
+        goal_quat: Array | None = None,
     ) -> None:
         """Load the model and fix the goal.
 
         Args:
-            num_knots: control knots K in one plan.
+            num_knots: control knots K in one plan; default 8 per quarter turn.
             steps_per_knot: simulation steps each knot is held for.
             goal_quat: goal orientation (w, x, y, z) of the cube, normalised here. Defaults to
-                the home orientation turned 90 degrees about the world vertical axis.
+                the home orientation turned ``quarter_turns`` x 90 degrees about the world
+                vertical axis.
         """
+        if num_knots is None:
+            num_knots = 8 * self.quarter_turns
         model = self.load_model("cube.xml")
         super().__init__(model, num_knots, steps_per_knot)
         if model.nkey < 1 or model.key(0).name != "home":
@@ -81,7 +95,7 @@ class CubeRotation(Task):
         self.home_ctrl = jnp.asarray(model.key_ctrl[0], jnp.float32)
         home_quat = self.home_qpos[self._quat_idx]
         if goal_quat is None:
-            goal = quat_mul(yaw_quat(0.5 * np.pi), home_quat)
+            goal = quat_mul(yaw_quat(0.5 * np.pi * self.quarter_turns), home_quat)
         else:
             goal = jnp.asarray(goal_quat, jnp.float32).reshape(4)
         self.goal_quat = goal / jnp.linalg.norm(goal)
@@ -155,3 +169,10 @@ class CubeRotation(Task):
         friction = self.nominal_params()["geom_friction"]
         scale = jax.random.uniform(key, (friction.shape[0],), minval=0.5, maxval=2.0)
         return {"geom_friction": friction.at[:, 0].multiply(scale)}
+
+
+class CubeQuarterTurn(CubeRotation):
+    """The single quarter turn (0.8 s plan): the cube task this project used first."""
+
+    name = "cube_quarter"
+    quarter_turns = 1
