@@ -188,13 +188,23 @@ def ucb(c: float, backup: str = "mean") -> Scorer:
     return lambda tree, node: ucb_scores(tree, node, c, backup=backup)
 
 
-def first_play_ucb(c: float, urgency: float, backup: str = "mean") -> Scorer:
+def first_play_ucb(c: float, urgency: float, backup: str = "mean", from_depth: int = 0) -> Scorer:
     """UCB with first-play urgency: an untried action scores ``urgency`` below its parent.
 
     A child that beats its parent by more than the urgency is followed before the
-    parent's other actions are tried, so good paths grow deep.
+    parent's other actions are tried, so good paths grow deep. Nodes shallower than
+    ``from_depth`` keep Alg. 1's rule (every action first), so the search still compares
+    every action near the root before it commits to a deep path.
     """
-    return lambda tree, node: ucb_scores(tree, node, c, urgency, backup)
+    if from_depth == 0:
+        return lambda tree, node: ucb_scores(tree, node, c, urgency, backup)
+
+    def score(tree: Tree, node: Array) -> Array:
+        broad = ucb_scores(tree, node, c, None, backup)
+        deep = ucb_scores(tree, node, c, urgency, backup)
+        return jnp.where(tree.depth[node] < from_depth, broad, deep)
+
+    return score
 
 
 def widened(scorer: Scorer, k: float, alpha: float) -> Scorer:

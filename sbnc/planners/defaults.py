@@ -9,6 +9,8 @@ from __future__ import annotations
 
 from typing import Any
 
+from sbnc.planners.sbnc import KEEP_FIRST_ACTIONS
+
 # N per task (equal for every planner of the task).
 TASK_SAMPLES: dict[str, int] = {
     "crane": 128,  # published crane PS uses 8 x 32 randomised rollouts; 128 nominal ones here
@@ -53,7 +55,21 @@ TUNED |= {
 # this constant; "sbnc" adds the search options chosen by the ablation
 # (benchmarks/sbnc_ablation.py, docs/results.md).
 SBNC_UCB_C = 0.01
-SBNC_TUNED_OPTIONS: dict[str, Any] = {}
+# The tuned SBNC: the ablation's best on the crane (3 theta0 x 2 seeds) and the point mass
+# (5 x 5), with the paper's 9 actions, keep first (docs/results.md, benchmarks/sbnc_ablation.py
+# variant std_fpu_max_anneal_d2): first-play urgency 0.2 below depth 2, so the first two
+# levels try every noise level and deeper paths follow the best; values backed up as the
+# best cost in the subtree; "keep" anneals theta by e^-3 over the budget; MBD's
+# standardised weights with MBD's tau = 0.1 in the inner SBPC step.
+SBNC_TUNED_OPTIONS: dict[str, Any] = {
+    "actions": KEEP_FIRST_ACTIONS,
+    "first_play": 0.2,
+    "first_play_depth": 2,
+    "backup": "max",
+    "anneal": 3.0,
+    "weights": "standardized",
+    "temperature": 0.1,
+}
 TUNED |= {
     (task, variant): {
         "temperature": TUNED.get((task, "mppi"), {}).get("temperature", 0.1),

@@ -174,6 +174,9 @@ class SBNC(Planner):
         first_play: None for Alg. 1's rule (every action of a node before any revisit);
             r >= 0 scores an untried action value(parent) - r plus the exploration bonus
             of a once-visited child ("first-play urgency", :func:`sbnc.tree.first_play_ucb`).
+        first_play_depth: with ``first_play``, nodes shallower than this keep Alg. 1's
+            rule (every action tried first), e.g. 1: all |A| noise levels from the root,
+            then deep paths below.
         widening: None, or (k, alpha) for progressive widening: a node of n visits has at
             most max(1, k n^alpha) children (:func:`sbnc.tree.widened`).
         max_depth: the deepest a node may lie (None: no limit; see :func:`sbnc.tree.select`).
@@ -211,6 +214,7 @@ class SBNC(Planner):
     ucb_c: float = 1.0
     backup: str = "mean"
     first_play: float | None = None
+    first_play_depth: int = 0
     widening: tuple[float, float] | None = None
     max_depth: int | None = None
     anneal: float = 0.0
@@ -262,6 +266,10 @@ class SBNC(Planner):
             raise ValueError(
                 f"first_play must be None or a finite number >= 0, got {self.first_play}"
             )
+        if not (isinstance(self.first_play_depth, int) and self.first_play_depth >= 0):
+            raise ValueError(
+                f"first_play_depth must be an integer >= 0, got {self.first_play_depth!r}"
+            )
         if self.widening is not None and not (
             len(self.widening) == 2
             and 0 < self.widening[0] < math.inf
@@ -307,7 +315,9 @@ class SBNC(Planner):
         if self.first_play is None:
             score = tree_lib.ucb(self.ucb_c, self.backup)
         else:
-            score = tree_lib.first_play_ucb(self.ucb_c, self.first_play, self.backup)
+            score = tree_lib.first_play_ucb(
+                self.ucb_c, self.first_play, self.backup, self.first_play_depth
+            )
         if self.widening is not None:
             score = tree_lib.widened(score, *self.widening)
         return score
