@@ -6,6 +6,7 @@
 # runs/paper (ignored by git) and resumes there: carry runs/paper to continue it on a fresh
 # machine. Each stage may be capped with LIMIT_<STAGE> seconds (e.g. LIMIT_SELFPLAY=530);
 # "pack" bundles $OUT/res into one archive (the device returns at most 8 files).
+# table1-resume continues a Table I sweep from .gpu/table1-TASK/partial.json (carry .gpu).
 set -uo pipefail
 export PYTHONUNBUFFERED=1 NCCL_NVLS_ENABLE=0
 OUT=${OUT:-/tmp/out}
@@ -47,8 +48,10 @@ for stage in "$@"; do
     bench-latency) run capped BENCH_LATENCY python3 benchmarks/bench_latency.py --tasks crane \
                      --samples 128 1024 --batch 1 64 --unroll 1 4 --profile \
                      --xla-flags "" "--xla_gpu_enable_command_buffer=" --json "$OUT/res/bench_latency.json" ;;
-    table1-part) run capped TABLE1 python3 -m sbnc_cli table1 --preset paper --task "$TABLE1_TASK" \
-                   --planners $TABLE1_PLANNERS --out "$OUT/res/table1-$TABLE1_TASK-$TABLE1_NAME" ;;
+    table1-resume) mkdir -p "$OUT/res/table1-$TABLE1_TASK"
+                   cp ".gpu/table1-$TABLE1_TASK/partial.json" "$OUT/res/table1-$TABLE1_TASK/" 2>/dev/null
+                   run capped TABLE1 python3 -m sbnc_cli table1 --preset paper --task "$TABLE1_TASK" \
+                     ${TABLE1_ARGS:-} --out "$OUT/res/table1-$TABLE1_TASK" --resume ;;
     pack) tar czf "$OUT/res.tgz" -C "$OUT" res && rm -rf "$OUT/res" ;;
     *) echo "unknown stage $stage"; exit 2 ;;
   esac

@@ -619,3 +619,20 @@ def test_variance_reading_takes_the_square_root():
     state = planner.init(small_task, None, jax.random.PRNGKey(0), iterations=2)
     proposal = planner.propose(state)
     np.testing.assert_allclose(proposal.std[:, 0], noise_std(0.3, 1.0, 4), rtol=1e-6)
+
+
+def test_first_play_depth_keeps_alg1_breadth_near_the_root():
+    """first_play_depth = 1: the root tries every action first, deeper nodes go deep."""
+    tree = tree_lib.init(40, 9, jnp.zeros(()))
+    scorer = tree_lib.first_play_ucb(0.01, 0.2, "max", from_depth=1)
+    for step in range(30):
+        node, action = tree_lib.select(tree, scorer)
+        if step < 9:
+            assert (int(node), int(action)) == (0, step), "the root's actions come first"
+        depth = tree.depth[node] + 1
+        cost = 10.0 / depth  # deeper is better, as when every SBPC step improves the plan
+        tree, child = tree_lib.expand(tree, node, action, cost, cost)
+        tree = tree_lib.backup(tree, child, cost)
+    check_tree(tree)
+    assert int(np.sum(np.asarray(tree.children[0]) >= 0)) == 9
+    assert int(np.max(tree.depth)) >= 15, "below the root the search follows one deep path"
