@@ -32,7 +32,14 @@ _OVERRIDES: dict[str, str] = {
 def add_selfplay_parser(sub: argparse._SubParsersAction) -> None:
     """Add the ``selfplay`` subcommand to the ``sbnc`` parser's subparsers."""
     from learning.config import PRESETS
-    from sbnc.argtypes import positive_float, positive_int
+    from sbnc.argtypes import (
+        SEED_HELP,
+        nonempty_path,
+        positive_float32,
+        positive_int,
+        seed,
+        torch_device,
+    )
     from sbnc.backends import BACKEND_NAMES
     from sbnc.planners import PLANNER_NAMES
     from sbnc.tasks import TASK_NAMES
@@ -54,7 +61,12 @@ def add_selfplay_parser(sub: argparse._SubParsersAction) -> None:
         choices=tuple(PRESETS),
         help="quick: 2 CPU cores, < 10 min; paper: one GPU, N_D = 1024, N_l = 5",
     )
-    p.add_argument("--out", required=True, help="run folder, e.g. runs/crane")
+    p.add_argument(
+        "--out",
+        type=nonempty_path,
+        required=True,
+        help="run folder, e.g. runs/crane (locked for the run: one writer at a time)",
+    )
     p.add_argument(
         "--resume",
         action="store_true",
@@ -80,7 +92,7 @@ def add_selfplay_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--samples", type=positive_int, default=None, help="planner samples N")
     p.add_argument(
         "--theta0",
-        type=positive_float,
+        type=positive_float32,
         default=None,
         help="the planner's initial noise level (its tuned value if omitted)",
     )
@@ -102,7 +114,9 @@ def add_selfplay_parser(sub: argparse._SubParsersAction) -> None:
         action=argparse.BooleanOptionalAction,
         help="train on every dataset so far (default) or on the newest only",
     )
-    p.add_argument("--seed", type=int, default=None, help="seed (>= 0) of every random stream")
+    p.add_argument(
+        "--seed", type=seed, default=None, help=f"seed of every random stream, {SEED_HELP}"
+    )
     p.add_argument(
         "--backend",
         default=None,
@@ -117,22 +131,83 @@ def add_selfplay_parser(sub: argparse._SubParsersAction) -> None:
         "(default) or on one device",
     )
     p.add_argument(
-        "--device", default=None, help="torch device of the prior (cuda if available, else cpu)"
+        "--device",
+        type=torch_device,
+        default=None,
+        help="torch device of the prior: cpu, cuda or cuda:N (default cuda if available, else cpu)",
     )
     p.add_argument(
         "--json",
         dest="json_path",
+        type=nonempty_path,
         default=None,
         help="also write the run summary (config, metrics per iteration) here",
     )
     p.set_defaults(func=run_selfplay_command)
 
 
+def check_device(device: str | None) -> None:
+    """Refuse a CUDA device that this PyTorch build or machine does not have (one line)."""
+    if device is None or device == "cpu":
+        return
+    import torch
+
+    if not torch.cuda.is_available():
+        build = f"CUDA {torch.version.cuda}" if torch.version.cuda else "a CPU-only build"
+        raise ValueError(
+            f"--device {device}: CUDA is not available (PyTorch {torch.__version__}, {build}); "
+            "use --device cpu"
+        )
+    index = int(device.partition(":")[2] or 0)
+    if index >= torch.cuda.device_count():
+        raise ValueError(
+            f"--device {device}: this machine has {torch.cuda.device_count()} CUDA device(s) "
+            f"(cuda:0 ... cuda:{torch.cuda.device_count() - 1})"
+        )
+
+
+def check_size(config: Any) -> None:
+    """Refuse a self-play run whose plan calls or datasets cannot fit this machine."""
+    from sbnc.limits import FLOAT, Footprint, check_plan_size
+    from sbnc.planners import make_planner
+    from sbnc.tasks import get_task
+
+    task = get_task(config.task)
+    overrides = {
+        k: v
+        for k, v in (("num_samples", config.num_samples), ("noise_level", config.noise_level))
+        if v is not None
+    }
+    planner = make_planner(config.planner, config.task, **overrides)
+    steps = config.planner_iterations
+    # A dataset row: the state, the plan, its cost, its cost history; with aggregation
+    # the last iteration trains on every dataset at once (and PyTorch holds a copy).
+    row = (task.state_dim + task.num_knots * task.nu + 1 + steps) * FLOAT
+    sets = config.learning_iterations if config.aggregate else 1
+    states = max(config.states_per_iteration, config.eval_states)
+    datasets = Footprint(
+        2 * sets * states * row, f"{sets} datasets x {states} states x {row // FLOAT} floats"
+    )
+    request = (
+        f"sbnc selfplay --task {config.task} --planner {config.planner} --batch-size "
+        f"{config.batch_size} --planner-iterations {steps} --samples {planner.num_samples} "
+        f"--states {config.states_per_iteration} --iterations {config.learning_iterations}"
+    )
+    check_plan_size(request, task, planner, config.batch_size, steps, extra=datasets)
+
+
 def run_selfplay_command(args: argparse.Namespace) -> int:
-    """Run ``sbnc selfplay``; returns the exit code (bad input raises ValueError)."""
+    """Run ``sbnc selfplay``; returns the exit code (bad input raises ValueError).
+
+    Outputs, the device and the sizes are checked before any compute, and the run folder
+    is locked for the run.
+    """
+    import sys
+
     from learning.config import preset
     from learning.selfplay import run_selfplay
     from sbnc.io import write_json
+    from sbnc.outputs import check_outputs, run_folder_lock
     from sbnc.provenance import device_description
 
     overrides: dict[str, Any] = {
@@ -141,9 +216,14 @@ def run_selfplay_command(args: argparse.Namespace) -> int:
         if getattr(args, option) is not None
     }
     config = preset(args.preset, **overrides)
-    start = time.perf_counter()
-    summary = run_selfplay(config, args.out, resume=args.resume, device=args.device)
-    wall = time.perf_counter() - start
+    check_outputs(files={"--json": args.json_path}, folders={"--out": args.out})
+    check_device(args.device)
+    check_size(config)
+    argv = getattr(args, "argv", None) or ["sbnc", *sys.argv[1:]]
+    with run_folder_lock(args.out, "--out", " ".join(argv)):
+        start = time.perf_counter()
+        summary = run_selfplay(config, args.out, resume=args.resume, device=args.device)
+        wall = time.perf_counter() - start
     first, last = summary["history"][0], summary["history"][-1]
     print(
         f"selfplay {config.task}: {len(summary['history']) - 1} learning iterations in "

@@ -18,12 +18,12 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
-from tqdm.auto import tqdm
 
 from learning.prior import Prior, warm_start
 from sbnc.backends import Backend
 from sbnc.io import write_atomic
 from sbnc.planners import Planner
+from sbnc.progress import bar
 from sbnc.tasks import SimState, Task
 
 
@@ -76,7 +76,7 @@ def plan_states(
     keys = jax.random.split(key, total)
     outputs = []
     starts = range(0, total, batch_size)
-    for start in tqdm(starts, desc=desc, disable=desc is None, leave=False):
+    for start in bar(starts, desc=desc, disable=desc is None, leave=False):
         # Pad the last chunk with repeats of its first state, dropped afterwards.
         positions = np.arange(start, start + batch_size)
         idx = jnp.asarray(np.where(positions < total, positions, start))

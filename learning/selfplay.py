@@ -58,7 +58,9 @@ from learning.prior import Prior, state_statistics
 from learning.train import data_parallel_size, fit, make_optimizer
 from sbnc.backends import default_backend, get_backend
 from sbnc.io import write_json
+from sbnc.outputs import run_folder_lock
 from sbnc.planners import make_planner
+from sbnc.progress import bar as progress_bar
 from sbnc.rollout import open_loop_cost
 from sbnc.tasks import SimState, Task, get_task
 
@@ -262,10 +264,21 @@ class SelfPlay:
     def run(self) -> dict[str, Any]:
         """Run (or finish) the learning iterations.
 
+        Holds the run folder's lock (:func:`sbnc.outputs.run_folder_lock`) throughout,
+        so a second run on the same folder fails at once; taking it removes the
+        temporaries a killed run's writes left.
+
         Returns:
             ``{"config", "best_iteration", "history"}``: ``history[l]`` holds iteration
             l's metrics (l = 0 is the zero prior).
+
+        Raises:
+            sbnc.outputs.FolderInUseError: if another process holds the folder's lock.
         """
+        with run_folder_lock(self.out):
+            return self._run()
+
+    def _run(self) -> dict[str, Any]:
         from torch.utils.tensorboard import SummaryWriter
 
         cfg, task = self.config, self.task
@@ -299,9 +312,16 @@ class SelfPlay:
             threshold = run_state["threshold"].numpy()
             done = int(self.resumed["iteration"])
 
+        fresh = self.resumed is None
+        if not fresh and done >= cfg.learning_iterations:
+            # Nothing left to do: no TensorBoard writer (each would open an event file).
+            return {
+                "config": cfg.to_dict(),
+                "best_iteration": run_state["best_iteration"],
+                "history": run_state["history"],
+            }
         # purge_step hides what a killed run logged past its last checkpoint (all of it
         # for a fresh start).
-        fresh = self.resumed is None
         writer = SummaryWriter(self.out / "tb", purge_step=0 if fresh else done + 1)
         epoch_writer = SummaryWriter(
             self.out / "tb" / "epochs", purge_step=0 if fresh else done * cfg.max_epochs + 1
@@ -310,7 +330,7 @@ class SelfPlay:
             if fresh:
                 self._log(writer, 0, run_state["history"][0])
                 self._save(0, prior, optimizer, run_state["history"][0], run_state, True)
-            bar = tqdm(
+            bar = progress_bar(
                 range(done + 1, cfg.learning_iterations + 1),
                 desc="self-play",
                 disable=not self.progress,

@@ -35,10 +35,10 @@ import torch.distributed as dist
 import torch.multiprocessing as mp
 from torch import nn
 from torch.nn.parallel import DistributedDataParallel
-from tqdm.auto import tqdm
 
 from learning.checkpoint import to_cpu
 from learning.prior import PriorNet
+from sbnc.progress import bar as progress_bar
 
 
 class FitResult(NamedTuple):
@@ -202,7 +202,7 @@ def _train(
     best_train = from_rank0(full_loss(x_train, y_train))
     best_state = copy.deepcopy(net.state_dict())
     best_epoch, stale, epoch = 0, 0, 0
-    bar = tqdm(
+    bar = progress_bar(
         range(1, options.max_epochs + 1),
         desc=options.desc,
         disable=options.desc is None,

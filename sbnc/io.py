@@ -18,6 +18,17 @@ from pathlib import Path
 from typing import IO, Any
 
 
+def temporary_path(path: str | Path) -> Path:
+    """Where :func:`write_atomic` writes ``path``'s content before renaming it.
+
+    A unique dot-name in the same folder, ``.NAME.PID.HEX.tmp``: the pid says whose it
+    is, and :func:`sbnc.outputs.remove_temporaries` recognises (and removes) the ones a
+    killed write left.
+    """
+    path = Path(path)
+    return path.with_name(f".{path.name}.{os.getpid()}.{uuid.uuid4().hex}.tmp")
+
+
 def write_atomic(path: str | Path, write: Callable[[IO[bytes]], None]) -> None:
     """Write a file so that it is either absent/old or complete, never partial.
 
@@ -29,7 +40,7 @@ def write_atomic(path: str | Path, write: Callable[[IO[bytes]], None]) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     # A unique dot-name in the same folder (so the rename is atomic); opened with "x" so
     # the file gets the usual umask permissions, unlike tempfile's private 0600 files.
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.{uuid.uuid4().hex}.tmp")
+    tmp = temporary_path(path)
     try:
         with open(tmp, "xb") as f:
             write(f)

@@ -24,9 +24,9 @@ from typing import TYPE_CHECKING, Any, NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
-from tqdm.auto import tqdm
 
 from sbnc.backends import default_backend
+from sbnc.progress import bar
 from sbnc.tasks.base import ModelParams, SimState, Task
 
 if TYPE_CHECKING:
@@ -194,7 +194,7 @@ def run_mpc(
     vectors, controls, stages, plan_costs = [task.state_vector(s0)], [], [], []
     label = progress if isinstance(progress, str) else f"mpc {planner.name}"
     for t, step_key in enumerate(
-        tqdm(jax.random.split(key, steps), desc=label, disable=not progress, leave=False)
+        bar(jax.random.split(key, steps), desc=label, disable=not progress, leave=False)
     ):
         seen = state if observe is None else observe(t, state)
         if warm_start is not None:

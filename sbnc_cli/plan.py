@@ -3,17 +3,18 @@
 from __future__ import annotations
 
 import argparse
-import contextlib
-import io
 import sys
 import time
 from typing import Any
 
-# MJX prints a notice when its optional Warp backend is missing; it is not ours to show.
-with contextlib.redirect_stdout(io.StringIO()):
-    import mujoco.mjx  # noqa: F401
-
-from sbnc.argtypes import non_negative_float, positive_float, positive_int
+from sbnc.argtypes import (
+    SEED_HELP,
+    non_negative_float32,
+    nonempty_path,
+    positive_float32,
+    positive_int,
+    seed,
+)
 from sbnc.backends import BACKEND_NAMES
 from sbnc.io import write_json
 from sbnc.planners import PLANNER_NAMES
@@ -39,7 +40,7 @@ def add_plan_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--theta0",
-        type=positive_float,
+        type=positive_float32,
         default=None,
         help="initial noise level (the planner's tuned value if omitted)",
     )
@@ -49,7 +50,7 @@ def add_plan_parser(sub: argparse._SubParsersAction) -> None:
         default=None,
         help="samples N per iteration (the task's tuned value if omitted)",
     )
-    p.add_argument("--seed", type=int, default=0, help="PRNG seed")
+    p.add_argument("--seed", type=seed, default=0, help=f"PRNG seed, {SEED_HELP}")
     p.add_argument(
         "--backend",
         choices=BACKEND_NAMES,
@@ -58,6 +59,7 @@ def add_plan_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--prior",
+        type=nonempty_path,
         default=None,
         help="warm-start from a prior checkpoint, e.g. checkpoints/crane_prior.pt",
     )
@@ -70,13 +72,28 @@ def add_plan_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--mpc-steps", type=positive_int, default=20, help="control steps of an MPC episode"
     )
-    p.add_argument("--json", dest="json_path", default=None, help="write results as JSON here")
-    p.add_argument("--plot", default=None, help="write a cost-vs-iteration PNG here")
-    p.add_argument("--trace", default=None, help="(sbnc) write the search trace JSON here")
-    p.add_argument("--plot-trace", default=None, help="(sbnc) write the Fig. 4 trace PNG here")
+    p.add_argument(
+        "--json",
+        dest="json_path",
+        type=nonempty_path,
+        default=None,
+        help="write results as JSON here",
+    )
+    p.add_argument(
+        "--plot", type=nonempty_path, default=None, help="write a cost-vs-iteration PNG here"
+    )
+    p.add_argument(
+        "--trace", type=nonempty_path, default=None, help="(sbnc) write the search trace JSON here"
+    )
+    p.add_argument(
+        "--plot-trace",
+        type=nonempty_path,
+        default=None,
+        help="(sbnc) write the Fig. 4 trace PNG here",
+    )
     p.add_argument(
         "--first-play",
-        type=non_negative_float,
+        type=non_negative_float32,
         default=None,
         metavar="R",
         help="(sbnc) first-play urgency R (0.2 measured best), untried actions "
@@ -91,12 +108,26 @@ def run_plan(args: argparse.Namespace) -> int:
     import numpy as np
 
     from sbnc.backends import get_backend
+    from sbnc.limits import check_plan_size
+    from sbnc.outputs import check_outputs
     from sbnc.planners import make_planner
     from sbnc.tasks import get_task
 
-    if (args.trace or args.plot_trace or args.first_play is not None) and (args.planner != "sbnc"):
-        print("sbnc plan: --trace/--plot-trace/--first-play need --planner sbnc", file=sys.stderr)
-        return 2
+    sbnc_only = args.trace or args.plot_trace or args.first_play is not None
+    if sbnc_only and not args.planner.startswith("sbnc"):
+        raise ValueError(
+            "--trace/--plot-trace/--first-play need --planner sbnc or sbnc-paper, "
+            f"not {args.planner}"
+        )
+    # Everything that can be refused is, before any compute: outputs, sizes, the prior.
+    check_outputs(
+        files={
+            "--json": args.json_path,
+            "--plot": args.plot,
+            "--trace": args.trace,
+            "--plot-trace": args.plot_trace,
+        }
+    )
     task = get_task(args.task)
     backend = get_backend(args.backend) if args.backend else None
     overrides: dict[str, Any] = {}
@@ -109,6 +140,14 @@ def run_plan(args: argparse.Namespace) -> int:
 
         overrides.update(first_play=args.first_play, actions=KEEP_FIRST_ACTIONS)
     planner = make_planner(args.planner, args.task, **overrides)
+    mpc = args.mode == "mpc"
+    request = (
+        f"sbnc plan --task {args.task} --planner {args.planner} --iterations {args.iterations} "
+        f"--samples {planner.num_samples}" + (f" --mpc-steps {args.mpc_steps}" if mpc else "")
+    )
+    check_plan_size(
+        request, task, planner, 1, args.iterations, mpc_steps=args.mpc_steps if mpc else 0
+    )
     key = jax.random.PRNGKey(args.seed)
     x0 = None
     if args.prior:
@@ -192,4 +231,11 @@ def run_plan(args: argparse.Namespace) -> int:
             title=f"{args.task}: {args.planner}",
         )
         print(f"wrote {args.plot}")
+    if not np.isfinite(payload["final_cost"]):
+        print(
+            f"sbnc plan: error: the final cost is non-finite ({payload['final_cost']}): "
+            f"{args.planner} found no finite-cost plan on {args.task}",
+            file=sys.stderr,
+        )
+        return 1
     return 0

@@ -97,12 +97,12 @@ def evaluate(
     import jax
     import jax.numpy as jnp
     import numpy as np
-    from tqdm.auto import tqdm
 
     from learning import load_prior, read_checkpoint, warm_start
     from sbnc.backends import get_backend
     from sbnc.mpc import run_mpc
     from sbnc.planners import make_planner
+    from sbnc.progress import bar as progress_bar
     from sbnc.rollout import open_loop_cost
     from sbnc.tasks import get_task
 
@@ -127,7 +127,9 @@ def evaluate(
     planner = make_planner("sbnc", task_name, **overrides)
     keys = jax.random.split(k_plan, m * s)
 
-    bar = tqdm(total=3 + (3 if config.mpc_steps else 0), desc="sim2real", disable=not progress)
+    bar = progress_bar(
+        total=3 + (3 if config.mpc_steps else 0), desc="sim2real", disable=not progress
+    )
     x_lm = warm_start(prior, task, observed)
     # Costs are always measured from the true state under f_real.
     lm_cost = np.asarray(open_loop_cost(task, s0, x_lm, backend, params))
@@ -295,7 +297,7 @@ def write_outputs(
 
 def add_sim2real_parser(sub: argparse._SubParsersAction) -> None:
     """Register ``sbnc sim2real``."""
-    from sbnc.argtypes import positive_int
+    from sbnc.argtypes import SEED_HELP, non_negative_int, nonempty_path, positive_int, seed
     from sbnc.backends import BACKEND_NAMES
 
     p = sub.add_parser(
@@ -312,12 +314,19 @@ def add_sim2real_parser(sub: argparse._SubParsersAction) -> None:
         default=None,
         help="quick: 2 CPU cores, < 10 min; paper: the GPU run",
     )
-    p.add_argument("--checkpoint", default=None, help="prior checkpoint (its task is used)")
+    p.add_argument(
+        "--checkpoint",
+        type=nonempty_path,
+        default=None,
+        help="prior checkpoint (its task is used)",
+    )
     p.add_argument("--models", type=positive_int, default=None, help="M f_real models")
     p.add_argument("--states", type=positive_int, default=None, help="S held-out states")
     p.add_argument("--iterations", type=positive_int, default=None, help="SBNC iterations")
     p.add_argument("--samples", type=positive_int, default=None, help="SBNC samples N")
-    p.add_argument("--mpc-steps", type=int, default=None, help="closed-loop steps (0: none)")
+    p.add_argument(
+        "--mpc-steps", type=non_negative_int, default=None, help="closed-loop steps (0: none)"
+    )
     p.add_argument(
         "--mpc-iterations",
         type=positive_int,
@@ -330,16 +339,35 @@ def add_sim2real_parser(sub: argparse._SubParsersAction) -> None:
         action="store_true",
         help="policies observe states with the task's estimate noise",
     )
-    p.add_argument("--seed", type=int, default=None)
+    p.add_argument(
+        "--seed",
+        type=seed,
+        default=None,
+        help=f"seed of f_real, the held-out states and the planners' keys, {SEED_HELP}",
+    )
     p.add_argument("--backend", choices=BACKEND_NAMES, default=None)
-    p.add_argument("--out", default="results/sim2real", help="output folder")
+    p.add_argument(
+        "--out",
+        type=nonempty_path,
+        default="results/sim2real",
+        help="output folder, locked for the run",
+    )
     p.set_defaults(func=run_sim2real_command)
 
 
 def run_sim2real_command(args: argparse.Namespace) -> int:
-    """Run ``sbnc sim2real`` from parsed arguments."""
+    """Run ``sbnc sim2real`` from parsed arguments.
+
+    Bad input (the checkpoint, outputs, sizes) is refused before any compute; the output
+    folder is locked for the run.
+    """
+    from learning import read_checkpoint
     from sbnc.argtypes import with_flags
+    from sbnc.limits import FLOAT, PY_FLOAT, Footprint, check_plan_size
+    from sbnc.outputs import check_outputs, run_folder_lock
+    from sbnc.planners import make_planner
     from sbnc.provenance import device_description, git_commit
+    from sbnc.tasks import get_task
 
     config = PRESETS[args.preset] if args.preset else Sim2RealConfig()
     config = with_flags(
@@ -364,27 +392,53 @@ def run_sim2real_command(args: argparse.Namespace) -> int:
     )
     if not Path(config.checkpoint).is_file():
         raise ValueError(f"checkpoint {config.checkpoint!r} does not exist")
-    # The commit is read before the run, so it names the code that ran.
-    commit = git_commit()
-    start = time.perf_counter()
     out_dir = Path(args.out)
+    check_outputs(folders={"--out": out_dir})
+    task_name = read_checkpoint(config.checkpoint)["task"]
+    task = get_task(task_name)
+    overrides = {} if config.samples is None else {"num_samples": config.samples}
+    planner = make_planner("sbnc", task_name, **overrides)
+    batch, steps = config.models * config.states, config.iterations
+    request = (
+        f"sbnc sim2real --models {config.models} --states {config.states} --iterations "
+        f"{steps} --samples {planner.num_samples}"
+    )
+    # Three policies' cost curves, as arrays and as Python floats for the result files.
+    curves = Footprint(
+        3 * batch * steps * (FLOAT + PY_FLOAT), f"3 policies x {batch} runs x {steps} costs"
+    )
+    check_plan_size(request, task, planner, batch, steps, extra=curves)
+    if config.mpc_steps:
+        check_plan_size(
+            f"{request} --mpc-steps {config.mpc_steps} --mpc-iterations {config.mpc_iterations}",
+            task,
+            planner,
+            batch,
+            config.mpc_iterations,
+            mpc_steps=config.mpc_steps,
+        )
+    argv = getattr(args, "argv", None) or ["sbnc", *sys.argv[1:]]
+    with run_folder_lock(out_dir, "--out", " ".join(argv)):
+        # The commit is read before the run, so it names the code that ran.
+        commit = git_commit()
+        start = time.perf_counter()
 
-    def write(raw: dict[str, Any]) -> list[Path]:
-        meta = {
-            "command": " ".join(["sbnc", *sys.argv[1:]]),
-            "commit": commit,
-            "device": device_description(),
-            "wall_s": time.perf_counter() - start,
-            "complete": bool(raw["closed_loop"]) or not config.mpc_steps,
-        }
-        return write_outputs(out_dir, raw, summarise(raw), meta)
+        def write(raw: dict[str, Any]) -> list[Path]:
+            meta = {
+                "command": " ".join(argv),
+                "commit": commit,
+                "device": device_description(),
+                "wall_s": time.perf_counter() - start,
+                "complete": bool(raw["closed_loop"]) or not config.mpc_steps,
+            }
+            return write_outputs(out_dir, raw, summarise(raw), meta)
 
-    def write_open_loop(raw: dict[str, Any]) -> None:
-        # An interrupted closed-loop stage still leaves the open-loop figure and table.
-        written = write(raw)
-        print("open loop done; wrote " + ", ".join(str(p) for p in written), flush=True)
+        def write_open_loop(raw: dict[str, Any]) -> None:
+            # An interrupted closed-loop stage still leaves the open-loop figure and table.
+            written = write(raw)
+            print("open loop done; wrote " + ", ".join(str(p) for p in written), flush=True)
 
-    written = write(evaluate(config, on_open_loop=write_open_loop))
+        written = write(evaluate(config, on_open_loop=write_open_loop))
     print((out_dir / "sim2real.md").read_text())
     print("wrote " + ", ".join(str(p) for p in written))
     return 0

@@ -123,3 +123,47 @@ def test_open_loop_results_are_handed_over_before_the_closed_loop(checkpoint):
     assert set(partial["curves_all"]) == set(POLICIES)
     assert partial["curves_all"] == raw["curves_all"]
     assert set(raw["closed_loop"]) == set(POLICIES)
+
+
+def _run(argv, capsys):
+    try:
+        code = main(argv)
+    except SystemExit as exc:
+        code = exc.code
+    return code, capsys.readouterr().err
+
+
+@pytest.fixture
+def no_evaluation(monkeypatch):
+    import sim2real.evaluate
+
+    monkeypatch.setattr(sim2real.evaluate, "evaluate", lambda *a, **k: pytest.fail("evaluated"))
+
+
+def test_sizes_past_the_machine_are_refused_before_the_evaluation(
+    checkpoint, tmp_path, capsys, no_evaluation
+):
+    argv = ["sim2real", "--checkpoint", str(checkpoint), "--models", "100000"]
+    code, err = _run([*argv, "--states", "100000", "--out", str(tmp_path / "s2r")], capsys)
+    assert code == 2 and len(err.strip().splitlines()) == 1, err
+    assert "--models 100000 --states 100000" in err and "TiB of memory" in err
+    assert not (tmp_path / "s2r").exists()
+
+
+@pytest.mark.parametrize(
+    ("flags", "needle"),
+    [
+        (["--seed", "4294967296"], "--seed"),
+        (["--seed", "99999999999999999999"], "--seed"),
+        (["--mpc-steps", "-3"], "--mpc-steps"),
+        (["--models", "0"], "--models"),
+        (["--out", ""], "--out"),
+        (["--out", "/proc/self/s2r"], "cannot write there"),
+    ],
+)
+def test_bad_input_is_refused_before_the_evaluation(
+    flags, needle, checkpoint, capsys, no_evaluation
+):
+    code, err = _run(["sim2real", "--checkpoint", str(checkpoint), *flags], capsys)
+    assert code == 2 and len(err.strip().splitlines()) == 1, err
+    assert needle in err

@@ -6,6 +6,9 @@ import csv
 import itertools
 import json
 
+import pytest
+
+from sbnc.experiments.table1 import PLANNER_COLUMNS
 from sbnc_cli import main
 
 PNG = b"\x89PNG\r\n\x1a\n"
@@ -46,7 +49,7 @@ def test_table1_quick_path_writes_every_file(tmp_path):
         assert (out / name).read_bytes()[:8] == PNG
     with (out / "table1.csv").open() as f:
         rows = list(csv.DictReader(f))
-    planners = ["DIAL", "MBD", "MPPI", "PS", "SBNC"]
+    planners = ["DIAL", "MBD", "MPPI", "PS", "SBNC", "SBNC-paper"]
     assert list(rows[0]) == ["theta0", *planners, *[f"{p}_std" for p in planners]]
     assert [r["theta0"] for r in rows] == ["0.15", "0.3", "0.6", "Average"]
     results = json.loads((out / "results.json").read_text())
@@ -54,7 +57,7 @@ def test_table1_quick_path_writes_every_file(tmp_path):
         assert key in results
     for planner, finals in results["final"].items():
         assert len(finals) == 3 and all(len(f) == 2 for f in finals), planner
-        col = {"dial": "DIAL", "mbd": "MBD", "mppi": "MPPI", "ps": "PS", "sbnc": "SBNC"}[planner]
+        col = PLANNER_COLUMNS[planner]
         means = [sum(f) / 2 for f in finals]
         for row, mean in zip(rows[:3], means, strict=True):
             assert abs(float(row[col]) - mean) < 1e-4 * max(1.0, abs(mean))
@@ -67,3 +70,121 @@ def test_table1_quick_path_writes_every_file(tmp_path):
     # Different theta0 give different runs (the sweep really changes the noise level).
     assert results["final"]["mppi"][0] != results["final"]["mppi"][2]
     assert "| Average |" in (out / "table1.md").read_text()
+
+
+TINY = ["table1", "--task", "pendulum", "--seeds", "1", "--iterations", "2", "--samples", "4"]
+
+
+def run(argv, capsys):
+    try:
+        code = main(argv)
+    except SystemExit as exc:
+        code = exc.code
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def test_repeated_thetas_run_once_with_a_note(tmp_path, capsys):
+    out = tmp_path / "t1"
+    argv = [*TINY, "--planners", "mppi", "--thetas", "0.3", "0.6", "0.3", "0.30000001"]
+    code, _, err = run([*argv, "--out", str(out)], capsys)
+    assert code == 0, err
+    notes = [line for line in err.splitlines() if "note:" in line]
+    assert len(notes) == 1 and "merged 2 repeated --thetas" in notes[0], err
+    results = json.loads((out / "results.json").read_text())
+    assert results["config"]["thetas"] == [0.3, 0.6]
+    assert len(results["final"]["mppi"]) == 2
+
+
+def test_unwritable_out_is_refused_before_the_sweep(tmp_path, capsys, monkeypatch):
+    from sbnc.experiments import table1
+
+    def forbidden(*args, **kwargs):
+        raise AssertionError("swept before refusing the output folder")
+
+    monkeypatch.setattr(table1, "run_sweep", forbidden)
+    (tmp_path / "a_file").write_text("x\n")
+    for out, reason in (
+        (tmp_path / "a_file", "not a folder"),
+        (tmp_path / "a_file" / "t1", "Not a directory"),
+        ("/proc/self/t1", "cannot write there"),
+    ):
+        code, _, err = run([*TINY, "--out", str(out)], capsys)
+        assert code == 2 and len(err.strip().splitlines()) == 1, err
+        assert "--out" in err and reason in err, err
+
+
+def test_seeds_past_the_machine_are_refused_before_the_sweep(capsys, monkeypatch):
+    import sbnc.limits
+    from sbnc.experiments import table1
+
+    monkeypatch.setattr(sbnc.limits, "host_memory", lambda: 16 * 2**30)
+    monkeypatch.setattr(table1, "run_sweep", lambda *a, **k: pytest.fail("swept"))
+    code, _, err = run(["table1", "--task", "pendulum", "--seeds", "1000000"], capsys)
+    assert code == 2 and len(err.strip().splitlines()) == 1, err
+    assert "--seeds 1000000" in err and "GiB of memory" in err
+
+
+def test_every_run_of_a_planner_non_finite_exits_1_naming_it(tmp_path, capsys, monkeypatch):
+    import jax
+
+    from sbnc.tasks.pendulum import Pendulum
+
+    jax.clear_caches()
+    monkeypatch.setattr(
+        Pendulum, "terminal_cost", lambda self, qpos, qvel, sensordata: qpos[0] * float("nan")
+    )
+    try:
+        out = tmp_path / "t1"
+        argv = [*TINY, "--planners", "mppi", "ps", "--thetas", "0.3", "--out", str(out)]
+        code, _, err = run(argv, capsys)
+    finally:
+        jax.clear_caches()
+    assert code == 1, err
+    errors = [line for line in err.splitlines() if "error:" in line]
+    assert len(errors) == 1, err
+    assert "every run of MPPI, PS" in errors[0] and "non-finite" in errors[0]
+    assert (out / "results.json").is_file()
+
+
+def test_table1_resume_keeps_finished_planners(tmp_path, capsys):
+    """A sweep killed after some planners resumes from partial.json without replanning them."""
+    import dataclasses
+
+    from sbnc.experiments.table1 import PARTIAL, Table1Config, _config_json, run_sweep
+    from sbnc.io import write_json
+
+    config = Table1Config(
+        task="pendulum", thetas=(0.3,), seeds=1, iterations=2, samples=4, planners=("mppi", "ps")
+    )
+    first = run_sweep(dataclasses.replace(config, planners=("mppi",)), progress=False)
+    first["wall_s"]["mppi"] = 12345.0  # a marker: replanning would overwrite it
+    out = tmp_path / "t1"
+    write_json(out / PARTIAL, {"config": _config_json(config), **first})
+    argv = [
+        "table1",
+        "--task",
+        "pendulum",
+        "--thetas",
+        "0.3",
+        "--seeds",
+        "1",
+        "--iterations",
+        "2",
+        "--samples",
+        "4",
+        "--planners",
+        "mppi",
+        "ps",
+        "--out",
+        str(out),
+    ]
+    assert main([*argv, "--resume"]) == 0
+    results = json.loads((out / "results.json").read_text())
+    assert results["wall_s"]["mppi"] == 12345.0 and set(results["final"]) == {"mppi", "ps"}
+    assert results["final"]["mppi"] == first["final"]["mppi"]
+    assert not (out / PARTIAL).exists(), "the finished sweep removes its partial file"
+    # Without --resume, or for another configuration, the partial file is ignored.
+    write_json(out / PARTIAL, {"config": _config_json(config), **first})
+    assert main(argv) == 0
+    assert json.loads((out / "results.json").read_text())["wall_s"]["mppi"] != 12345.0

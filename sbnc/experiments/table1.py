@@ -9,8 +9,11 @@ runs of one planner are one batched, jitted ``plan`` call.
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import json
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -59,7 +62,11 @@ PRESETS: dict[str, Table1Config] = {
 
 
 def run_sweep(
-    config: Table1Config, progress: bool = True, overrides: dict[str, dict[str, Any]] | None = None
+    config: Table1Config,
+    progress: bool = True,
+    overrides: dict[str, dict[str, Any]] | None = None,
+    done: dict[str, Any] | None = None,
+    on_planner: Callable[[dict[str, Any]], None] | None = None,
 ) -> dict[str, Any]:
     """Plan every (planner, theta0, seed) and return the raw numbers.
 
@@ -68,6 +75,10 @@ def run_sweep(
         progress: show a progress bar over planners.
         overrides: planner name -> constructor fields replacing the tuned ones
             (e.g. ``{"sbnc": {"ucb_c": 1.0}}`` for an ablation).
+        done: the raw numbers of an earlier, interrupted run of the same config: its
+            planners are kept and not planned again.
+        on_planner: called with the raw numbers so far after each planner, e.g. to write
+            them so that a killed sweep resumes after its last finished planner.
 
     Returns:
         A dict with ``final`` (planner -> [theta][seed] final cost), ``history``
@@ -77,10 +88,10 @@ def run_sweep(
     import jax
     import jax.numpy as jnp
     import numpy as np
-    from tqdm.auto import tqdm
 
     from sbnc.backends import get_backend
     from sbnc.planners import make_planner
+    from sbnc.progress import bar as progress_bar
     from sbnc.tasks import get_task
 
     task = get_task(config.task)
@@ -92,9 +103,17 @@ def run_sweep(
     levels = jnp.repeat(jnp.asarray(thetas, jnp.float32), seeds)
     trace_theta = thetas.index(NOMINAL_THETA0) if NOMINAL_THETA0 in thetas else 0
     out: dict[str, Any] = {"final": {}, "history": {}, "configs": {}, "wall_s": {}}
-    bar = tqdm(config.planners, desc=f"table1 {config.task}", disable=not progress)
+    previous = done or {"final": {}}
+    bar = progress_bar(config.planners, desc=f"table1 {config.task}", disable=not progress)
     for name in bar:
         bar.set_postfix_str(name)
+        if name in previous["final"]:
+            for field in ("final", "history", "configs", "wall_s"):
+                out[field][name] = previous[field][name]
+            for field in ("dynamics_evaluations", "trace", "trace_theta0"):
+                if field in previous and field not in out:
+                    out[field] = previous[field]
+            continue
         fields = {} if config.samples is None else {"num_samples": config.samples}
         fields.update((overrides or {}).get(name, {}))
         planner = make_planner(name, config.task, **fields)
@@ -123,6 +142,8 @@ def run_sweep(
             index = trace_theta * seeds
             out["trace"] = search_trace(jax.tree.map(lambda a, i=index: a[i], result.final))
             out["trace_theta0"] = thetas[trace_theta]
+        if on_planner is not None:
+            on_planner(out)
     return out
 
 
@@ -221,7 +242,7 @@ def write_outputs(
 
 def add_table1_parser(sub: argparse._SubParsersAction) -> None:
     """Register ``sbnc table1``."""
-    from sbnc.argtypes import positive_float, positive_int
+    from sbnc.argtypes import nonempty_path, positive_float32, positive_int
     from sbnc.backends import BACKEND_NAMES
     from sbnc.planners import PLANNER_NAMES
     from sbnc.tasks import TASK_NAMES
@@ -240,41 +261,138 @@ def add_table1_parser(sub: argparse._SubParsersAction) -> None:
         help="quick: crane, 2 CPU cores, < 10 min; paper: the full sweep (GPU)",
     )
     p.add_argument("--task", choices=TASK_NAMES, default=None)
-    p.add_argument("--thetas", nargs="+", type=positive_float, default=None, help="theta0 sweep")
+    p.add_argument(
+        "--thetas",
+        nargs="+",
+        type=positive_float32,
+        default=None,
+        help="theta0 sweep (float32 > 0; a repeated value runs once, with a note on stderr)",
+    )
     p.add_argument("--seeds", type=positive_int, default=None, help="seeds per theta0")
     p.add_argument("--iterations", type=positive_int, default=None, help="SBPC iterations")
     p.add_argument("--samples", type=positive_int, default=None, help="samples N")
     p.add_argument("--planners", nargs="+", choices=PLANNER_NAMES, default=None)
     p.add_argument("--backend", choices=BACKEND_NAMES, default=None)
-    p.add_argument("--out", default=None, help="output folder (default results/table1-TASK)")
+    p.add_argument(
+        "--out",
+        type=nonempty_path,
+        default=None,
+        help="output folder (default results/table1-TASK), locked for the run",
+    )
+    p.add_argument(
+        "--resume",
+        action="store_true",
+        help=f"keep the planners already finished in --out's {PARTIAL} (written after each "
+        "planner) when it was written for the same configuration",
+    )
     p.set_defaults(func=run_table1_command)
 
 
+PARTIAL = "partial.json"
+"""The finished planners of a sweep in progress, written after each one (``--resume``)."""
+
+
+def _config_json(config: Table1Config) -> dict[str, Any]:
+    return json.loads(json.dumps(dataclasses.asdict(config)))
+
+
+def _resumable(partial: Path, config: Table1Config) -> dict[str, Any] | None:
+    """The finished planners in ``partial`` if it was written for ``config``, else None."""
+    if not partial.is_file():
+        return None
+    try:
+        done = json.loads(partial.read_text())
+    except (OSError, ValueError):
+        return None
+    return done if done.get("config") == _config_json(config) else None
+
+
 def run_table1_command(args: argparse.Namespace) -> int:
-    """Run ``sbnc table1`` from parsed arguments."""
+    """Run ``sbnc table1`` from parsed arguments.
+
+    Bad input (outputs, sizes) is refused before the sweep; the output folder is locked
+    for the run. Returns 1 if every run of some planner ended with a non-finite cost.
+    """
+    import numpy as np
+
     from sbnc.argtypes import with_flags
+    from sbnc.io import write_json
+    from sbnc.limits import PY_FLOAT, Footprint, check_plan_size
+    from sbnc.outputs import check_outputs, run_folder_lock
+    from sbnc.planners import make_planner
     from sbnc.provenance import device_description, git_commit
+    from sbnc.tasks import get_task
 
     config = PRESETS[args.preset] if args.preset else Table1Config()
     config = with_flags(config, args, ("task", "seeds", "iterations", "samples", "backend"))
     if args.thetas is not None:
-        config = replace(config, thetas=tuple(args.thetas))
+        # theta0 values equal in float32 (what the planners use) would run twice.
+        unique: dict[float, float] = {}
+        for theta in args.thetas:
+            unique.setdefault(float(np.float32(theta)), theta)
+        merged = list(unique.values())
+        if len(merged) < len(args.thetas):
+            dropped = len(args.thetas) - len(merged)
+            print(
+                f"sbnc table1: note: merged {dropped} repeated --thetas value(s); running "
+                + " ".join(f"{t:g}" for t in merged),
+                file=sys.stderr,
+            )
+        config = replace(config, thetas=tuple(merged))
     if args.planners is not None:
         config = replace(config, planners=tuple(dict.fromkeys(args.planners)))
     out_dir = Path(args.out or f"results/table1-{config.task}")
-    # The commit is read before the run, so it names the code that ran.
-    commit = git_commit()
-    start = time.perf_counter()
-    raw = run_sweep(config)
-    meta = {
-        "command": " ".join(["sbnc", *sys.argv[1:]]) if sys.argv else "sbnc table1",
-        "commit": commit,
-        "device": device_description(),
-        "seeds": list(range(config.seeds)),
-        "total_wall_s": time.perf_counter() - start,
-    }
-    rows = summarise(raw, list(config.thetas))
-    written = write_outputs(out_dir, config, raw, rows, meta)
+    check_outputs(folders={"--out": out_dir})
+    task = get_task(config.task)
+    batch, steps = len(config.thetas) * config.seeds, config.iterations
+    # Every planner's cost histories stay in memory as Python floats for results.json.
+    results = Footprint(
+        len(config.planners) * batch * steps * PY_FLOAT,
+        f"{len(config.planners)} planners x {batch} runs x {steps} costs as Python floats",
+    )
+    for name in config.planners:
+        fields = {} if config.samples is None else {"num_samples": config.samples}
+        planner = make_planner(name, config.task, **fields)
+        request = (
+            f"sbnc table1 --task {config.task} --planners {name} --thetas "
+            f"({len(config.thetas)} values) --seeds {config.seeds} --iterations {steps} "
+            f"--samples {planner.num_samples}"
+        )
+        check_plan_size(request, task, planner, batch, steps, extra=results)
+    argv = getattr(args, "argv", None) or ["sbnc", *sys.argv[1:]]
+    with run_folder_lock(out_dir, "--out", " ".join(argv)):
+        # The commit is read before the run, so it names the code that ran.
+        commit = git_commit()
+        start = time.perf_counter()
+        partial = out_dir / PARTIAL
+        done = _resumable(partial, config) if args.resume else None
+        raw = run_sweep(
+            config,
+            done=done,
+            on_planner=lambda sofar: write_json(partial, {"config": _config_json(config), **sofar}),
+        )
+        meta = {
+            "command": " ".join(argv),
+            "commit": commit,
+            "device": device_description(),
+            "seeds": list(range(config.seeds)),
+            "total_wall_s": time.perf_counter() - start,
+        }
+        rows = summarise(raw, list(config.thetas))
+        written = write_outputs(out_dir, config, raw, rows, meta)
+        partial.unlink(missing_ok=True)
     print((out_dir / "table1.md").read_text())
     print("wrote " + ", ".join(str(p) for p in written))
+    failed = [
+        PLANNER_COLUMNS[name]
+        for name, finals in raw["final"].items()
+        if not np.isfinite(np.asarray(finals, dtype=float)).any()
+    ]
+    if failed:
+        print(
+            f"sbnc table1: error: every run of {', '.join(failed)} ended with a non-finite "
+            "cost (see results.json)",
+            file=sys.stderr,
+        )
+        return 1
     return 0

@@ -28,10 +28,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
-from tqdm.auto import tqdm
 
 from sbnc.backends import default_backend
 from sbnc.mpc import MPCResult, run_mpc
+from sbnc.progress import bar
 from sbnc.tasks.base import ModelParams, SimState, Task
 
 Array = jax.Array
@@ -497,12 +497,12 @@ _BAR_IDS = itertools.count(1)
 
 
 class _progress_bar:  # noqa: N801 - used as a context manager, like contextlib's
-    """A tqdm bar that the jitted plan loop advances through a host callback."""
+    """A progress bar that the jitted plan loop advances through a host callback."""
 
     def __init__(self, total: int, label: str, enabled: bool) -> None:
         self.id = next(_BAR_IDS) if enabled else 0
         if enabled:
-            _BARS[self.id] = tqdm(total=total, desc=label, leave=False)
+            _BARS[self.id] = bar(total=total, desc=label, leave=False)
 
     def __enter__(self) -> Array:
         return jnp.asarray(self.id, jnp.int32)

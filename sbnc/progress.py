@@ -1,0 +1,96 @@
+"""Progress bars that stay readable in a log: every bar of the package is made here.
+
+On a terminal :func:`bar` is ``tqdm.auto.tqdm``, nested bars and all. Anywhere else (a CI
+log, ``nohup``, a pipe) a redrawn bar turns into noise: carriage returns, and the
+cursor-up codes (``ESC[A``) that tqdm moves nested bars with. There :func:`bar` prints
+plain ASCII status lines instead, one line at most every :data:`LOG_INTERVAL` seconds and
+one at the end, for the outermost open bar only; a bar opened inside it counts silently.
+"""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Iterable
+from typing import Any, TextIO
+
+from tqdm import tqdm as _tqdm
+
+LOG_INTERVAL = 15.0
+"""Seconds between status lines of a bar in a log (not a terminal)."""
+
+_open_in_log = 0
+"""Bars open in log mode (the outermost one prints)."""
+
+
+def _is_terminal(stream: Any) -> bool:
+    try:
+        return bool(stream.isatty())
+    except (AttributeError, ValueError):
+        return False
+
+
+def _in_notebook(stream: Any) -> bool:
+    """A Jupyter kernel's stream (not a TTY, but it renders tqdm's widgets)."""
+    return type(stream).__module__.startswith("ipykernel")
+
+
+class _Lines:
+    """A text stream that turns tqdm's redraws into whole lines, skipping repeats."""
+
+    def __init__(self, stream: TextIO) -> None:
+        self.stream, self.last = stream, None
+
+    def write(self, text: str) -> int:
+        for part in text.replace("\r", "\n").split("\n"):
+            part = part.strip()
+            if part and part != self.last:
+                self.stream.write(part + "\n")
+                self.last = part
+        return len(text)
+
+    def flush(self) -> None:
+        self.stream.flush()
+
+
+def log_mode(stream: Any = None) -> bool:
+    """Whether bars print plain lines: ``stream`` (default stderr) is no terminal."""
+    stream = sys.stderr if stream is None else stream
+    return not (_is_terminal(stream) or _in_notebook(stream))
+
+
+class _LogBar(_tqdm):
+    """A tqdm bar of log mode: counts itself out of the open bars when it closes."""
+
+    def close(self) -> None:
+        global _open_in_log
+        if not getattr(self, "_counted_out", False):
+            self._counted_out = True
+            _open_in_log -= 1
+        super().close()
+
+
+def bar(iterable: Iterable | None = None, **kwargs: Any) -> Any:
+    """A tqdm progress bar (same arguments) that prints plain lines outside a terminal.
+
+    In log mode (see the module doc) ``leave``, ``position``, ``ascii``, ``ncols`` and
+    ``mininterval`` are set here, and a bar opened while another is open is silent.
+    """
+    if kwargs.get("disable") or not log_mode(kwargs.get("file")):
+        from tqdm.auto import tqdm
+
+        return tqdm(iterable, **kwargs)
+    global _open_in_log
+    stream = kwargs.pop("file", None) or sys.stderr
+    kwargs.update(
+        leave=True,
+        position=0,
+        ascii=True,
+        dynamic_ncols=False,
+        ncols=100,
+        mininterval=LOG_INTERVAL,
+        maxinterval=max(LOG_INTERVAL, kwargs.get("maxinterval", 0.0)),
+        file=_Lines(stream),
+        disable=_open_in_log > 0,
+    )
+    _open_in_log += 1
+    return _LogBar(iterable, **kwargs)
