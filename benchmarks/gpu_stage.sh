@@ -52,6 +52,8 @@ for stage in "$@"; do
                    cp ".gpu/table1-$TABLE1_TASK/partial.json" "$OUT/res/table1-$TABLE1_TASK/" 2>/dev/null
                    run capped TABLE1 python3 -m sbnc_cli table1 --preset paper --task "$TABLE1_TASK" \
                      ${TABLE1_ARGS:-} --out "$OUT/res/table1-$TABLE1_TASK" --resume ;;
+    bench-mpc) run capped BENCH_MPC python3 benchmarks/bench_mpc.py --tasks crane cube --planner sbnc \
+                 --iterations 5 --repeats 5 --json "$OUT/res/bench_mpc.json" ;;
     pack) tar czf "$OUT/res.tgz" -C "$OUT" res && rm -rf "$OUT/res" ;;
     *) echo "unknown stage $stage"; exit 2 ;;
   esac

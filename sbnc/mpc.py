@@ -110,9 +110,10 @@ def control_step(
 
 
 @partial(jax.jit, static_argnums=(0, 1, 2, 3))
-def _batched_step(
+def control_steps(
     planner, task, backend, iterations, params, real_params, state, observed, x0, keys
 ):
+    """:func:`control_step` for a batch of states (leading axis B), jitted."""
     return jax.vmap(partial(control_step, planner, task, backend, iterations))(
         params, real_params, state, observed, x0, keys
     )
@@ -199,7 +200,7 @@ def run_mpc(
         seen = state if observe is None else observe(t, state)
         if warm_start is not None:
             plans = warm_start(t, seen, plans)
-        state, best, u, stage, plan_cost, evals = _batched_step(
+        state, best, u, stage, plan_cost, evals = control_steps(
             planner,
             task,
             backend,
