@@ -17,21 +17,23 @@ import jax
 
 from sbnc.backends.base import Backend
 from sbnc.backends.c import CBackend
-from sbnc.backends.mjx import MJXBackend
+from sbnc.backends.mjx import MJXBackend, require_warp
 from sbnc.diagnostics import count_divergences, divergence_counts
 
-BACKEND_NAMES: tuple[str, ...] = ("auto", "mjx", "c")
+BACKEND_NAMES: tuple[str, ...] = ("auto", "mjx", "c", "warp")
 
 
 def get_backend(name: str = "auto") -> Backend:
     """Return a rollout backend by name.
 
     Args:
-        name: ``"mjx"``, ``"c"``, or ``"auto"``: MJX when JAX's default device is an
-            accelerator (GPU or TPU), else the C engine.
+        name: ``"mjx"``, ``"c"``, ``"warp"`` (MJX on MuJoCo Warp, NVIDIA GPUs with
+            ``warp-lang``), or ``"auto"``: MJX when JAX's default device is an accelerator
+            (GPU or TPU), else the C engine.
 
     Raises:
-        ValueError: for an unknown name; the message lists the valid ones.
+        ValueError: for an unknown name (the message lists the valid ones), or ``"warp"``
+            where Warp cannot run (the message says what is missing).
     """
     if name == "auto":
         name = "c" if jax.default_backend() == "cpu" else "mjx"
@@ -39,6 +41,9 @@ def get_backend(name: str = "auto") -> Backend:
         return MJXBackend()
     if name == "c":
         return CBackend()
+    if name == "warp":
+        require_warp()
+        return MJXBackend(name="warp", impl="warp")
     raise ValueError(f"unknown backend {name!r}; choose one of: {', '.join(BACKEND_NAMES)}")
 
 
