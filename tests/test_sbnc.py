@@ -413,10 +413,18 @@ def test_mpc_mode(small):
 
 
 def test_config_and_registry():
-    planner = make_planner("sbnc", "point_mass")
+    """The paper variant is Alg. 1 (the class defaults but c); the tuned one its options."""
+    from sbnc.planners.defaults import SBNC_TUNED_OPTIONS, SBNC_UCB_C
+    from sbnc.planners.sbnc import KEEP_FIRST_ACTIONS
+
+    planner = make_planner("sbnc", "point_mass", variant="paper")
     assert isinstance(planner, SBNC) and planner.actions == DEFAULT_ACTIONS
+    assert planner == SBNC(num_samples=64, temperature=0.1, ucb_c=SBNC_UCB_C)
     assert len(DEFAULT_ACTIONS) == 9 and (0.2, 5.0) in DEFAULT_ACTIONS
     assert planner.noise_level == 0.3 and planner.psi0 == 1.0
+    tuned = make_planner("sbnc", "point_mass")
+    assert tuned == SBNC(num_samples=64, ucb_c=SBNC_UCB_C, **SBNC_TUNED_OPTIONS)
+    assert set(tuned.actions) == set(DEFAULT_ACTIONS) and tuned.actions == KEEP_FIRST_ACTIONS
     bad = [
         dict(actions=()),
         dict(actions=((1.0, -1.0),)),
