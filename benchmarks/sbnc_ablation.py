@@ -64,6 +64,9 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "std_fpu_max_anneal_d1": {**FPU, **STD, "backup": "max", "anneal": 3.0, "first_play_depth": 1},
     "std_fpu_max_anneal_d2": {**FPU, **STD, "backup": "max", "anneal": 3.0, "first_play_depth": 2},
     "fpu_max_d1": {**FPU, "backup": "max", "first_play_depth": 1},
+    "fpu_max_anneal_d2": {**FPU, "backup": "max", "anneal": 3.0, "first_play_depth": 2},
+    "fpu_max_d2": {**FPU, "backup": "max", "first_play_depth": 2},
+    "std_fpu_max_d2": {**FPU, **STD, "backup": "max", "first_play_depth": 2},
     "std_batched_max": {
         **STD,
         "expansion": "batched",

@@ -414,7 +414,7 @@ def test_mpc_mode(small):
 
 def test_config_and_registry():
     """The paper variant is Alg. 1 (the class defaults but c); the tuned one its options."""
-    from sbnc.planners.defaults import SBNC_TUNED_OPTIONS, SBNC_UCB_C
+    from sbnc.planners.defaults import SBNC_STANDARDIZED, SBNC_TUNED_OPTIONS, SBNC_UCB_C
     from sbnc.planners.sbnc import KEEP_FIRST_ACTIONS
 
     planner = make_planner("sbnc", "point_mass", variant="paper")
@@ -423,7 +423,11 @@ def test_config_and_registry():
     assert len(DEFAULT_ACTIONS) == 9 and (0.2, 5.0) in DEFAULT_ACTIONS
     assert planner.noise_level == 0.3 and planner.psi0 == 1.0
     tuned = make_planner("sbnc", "point_mass")
-    assert tuned == SBNC(num_samples=64, ucb_c=SBNC_UCB_C, **SBNC_TUNED_OPTIONS)
+    options = {**SBNC_TUNED_OPTIONS, **SBNC_STANDARDIZED}
+    assert tuned == SBNC(num_samples=64, ucb_c=SBNC_UCB_C, **options)
+    # The cube keeps MPPI's weights with its published lambda.
+    cube = make_planner("sbnc", "cube")
+    assert cube.weights == "mppi" and cube.temperature == 0.001 and cube.anneal == 3.0
     assert set(tuned.actions) == set(DEFAULT_ACTIONS) and tuned.actions == KEEP_FIRST_ACTIONS
     bad = [
         dict(actions=()),

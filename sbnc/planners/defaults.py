@@ -59,22 +59,26 @@ SBNC_UCB_C = 0.01
 # (5 x 5), with the paper's 9 actions, keep first (docs/results.md, benchmarks/sbnc_ablation.py
 # variant std_fpu_max_anneal_d2): first-play urgency 0.2 below depth 2, so the first two
 # levels try every noise level and deeper paths follow the best; values backed up as the
-# best cost in the subtree; "keep" anneals theta by e^-3 over the budget; MBD's
-# standardised weights with MBD's tau = 0.1 in the inner SBPC step.
+# best cost in the subtree; "keep" anneals theta by e^-3 over the budget; in the inner
+# SBPC step, MBD's standardised weights with MBD's tau = 0.1 where the task's MPPI lambda
+# was only chosen here (crane, test tasks). Where a lambda is published (the cube's
+# 0.001) the step keeps MPPI's weights with it (variant fpu_max_anneal_d2: 3.36 against
+# 5.30 with standardised weights on the cube, 3 theta0 x seed 0).
 SBNC_TUNED_OPTIONS: dict[str, Any] = {
     "actions": KEEP_FIRST_ACTIONS,
     "first_play": 0.2,
     "first_play_depth": 2,
     "backup": "max",
     "anneal": 3.0,
-    "weights": "standardized",
-    "temperature": 0.1,
 }
+SBNC_STANDARDIZED: dict[str, Any] = {"weights": "standardized", "temperature": 0.1}
+SBNC_PUBLISHED_LAMBDA = ("cube", "cube_quarter")
 TUNED |= {
     (task, variant): {
         "temperature": TUNED.get((task, "mppi"), {}).get("temperature", 0.1),
         "ucb_c": SBNC_UCB_C,
         **(SBNC_TUNED_OPTIONS if variant == "sbnc" else {}),
+        **(SBNC_STANDARDIZED if variant == "sbnc" and task not in SBNC_PUBLISHED_LAMBDA else {}),
     }
     for task in TASK_SAMPLES
     for variant in ("sbnc", "sbnc-paper")
