@@ -108,7 +108,7 @@ def test_get_backend_names_and_auto():
 
     Protects the planners' default: the C engine on a CPU, MJX on an accelerator.
     """
-    assert BACKEND_NAMES == ("auto", "mjx", "c")
+    assert BACKEND_NAMES == ("auto", "mjx", "c", "warp")
     assert isinstance(get_backend("mjx"), MJXBackend)
     assert isinstance(get_backend("c"), CBackend)
     auto = CBackend() if jax.default_backend() == "cpu" else MJXBackend()
