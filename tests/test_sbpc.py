@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -262,16 +263,17 @@ def test_mpc_hooks_observe_warm_start_and_real_model(pendulum):
         return states
 
     # No planning: the warm start's first knot is applied at every step.
-    episode = run_mpc(
+    episode_of = functools.partial(
+        run_mpc,
         planner,
         pendulum,
         s0,
         jax.random.PRNGKey(4),
         steps=3,
         iterations=0,
-        observe=observe,
         warm_start=lambda t, seen, shifted: fixed,
     )
+    episode = episode_of(observe=observe)
     assert seen_steps == [0, 1, 2]
     np.testing.assert_array_equal(episode.controls, pendulum.clip_controls(fixed)[:, :3])
     assert np.all(np.asarray(episode.dynamics_evaluations) == 0)
@@ -288,16 +290,7 @@ def test_mpc_hooks_observe_warm_start_and_real_model(pendulum):
     # A heavier executed model moves the same controls differently.
     heavy = {k: 3.0 * v for k, v in pendulum.nominal_params().items()}
     heavy_batch = jax.tree.map(lambda a: jnp.broadcast_to(a, (2, *a.shape)), heavy)
-    moved = run_mpc(
-        planner,
-        pendulum,
-        s0,
-        jax.random.PRNGKey(4),
-        steps=3,
-        iterations=0,
-        real_params=heavy_batch,
-        warm_start=lambda t, seen, shifted: fixed,
-    )
+    moved = episode_of(real_params=heavy_batch)
     assert not np.allclose(moved.states, episode.states)
 
 
