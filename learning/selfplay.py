@@ -129,6 +129,22 @@ def _check_resumable(
         )
 
 
+def _event_writer(writer_type: Any, log_dir: Path, purge_step: int) -> Any:
+    """A TensorBoard writer whose event file sorts after every existing one.
+
+    TensorBoard replays a folder's event files in name order, and a name starts with
+    the creation second, then the host, pid and a per-process counter. A run resumed
+    within the second of the previous file could sort before it (the counter compares
+    as text), and its purge marker would then hide the older steps instead of the
+    newer ones; waiting for the next second keeps the order.
+    """
+    stamps = (p.name.split(".")[3] for p in log_dir.glob("events.out.tfevents.*"))
+    newest = max((int(s) for s in stamps if s.isdigit()), default=-1)
+    while int(time.time()) <= newest:
+        time.sleep(0.05)
+    return writer_type(log_dir, purge_step=purge_step)
+
+
 class SelfPlay:
     """One self-play run in a folder: set up (or resume), then :meth:`run`.
 
@@ -322,9 +338,9 @@ class SelfPlay:
             }
         # purge_step hides what a killed run logged past its last checkpoint (all of it
         # for a fresh start).
-        writer = SummaryWriter(self.out / "tb", purge_step=0 if fresh else done + 1)
-        epoch_writer = SummaryWriter(
-            self.out / "tb" / "epochs", purge_step=0 if fresh else done * cfg.max_epochs + 1
+        writer = _event_writer(SummaryWriter, self.out / "tb", 0 if fresh else done + 1)
+        epoch_writer = _event_writer(
+            SummaryWriter, self.out / "tb" / "epochs", 0 if fresh else done * cfg.max_epochs + 1
         )
         try:
             if fresh:

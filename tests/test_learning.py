@@ -129,6 +129,26 @@ def test_killed_run_resumes_to_the_uninterrupted_result(full_run, tmp_path):
     assert [e.step for e in events.Scalars("heldout/prior_cost")] == [0, 1, 2]
 
 
+def test_resumed_event_file_replays_after_the_killed_ones(tmp_path):
+    from torch.utils.tensorboard import SummaryWriter
+
+    from learning.selfplay import _event_writer
+
+    killed = SummaryWriter(tmp_path, purge_step=0)
+    for step, value in enumerate([5.0, 4.0, 99.0]):  # step 2 was never checkpointed
+        killed.add_scalar("cost", value, step)
+    killed.close()
+    # Its per-process counter as text sorts after a resumed writer's in the same second.
+    (old,) = tmp_path.glob("events.out.tfevents.*")
+    old.rename(old.with_name(old.name.rsplit(".", 1)[0] + ".99999"))
+    resumed = _event_writer(SummaryWriter, tmp_path, purge_step=2)
+    resumed.add_scalar("cost", 3.0, 2)
+    resumed.close()
+    events = EventAccumulator(str(tmp_path))
+    events.Reload()
+    assert [(e.step, e.value) for e in events.Scalars("cost")] == [(0, 5.0), (1, 4.0), (2, 3.0)]
+
+
 def test_checkpoint_round_trips_bit_for_bit(pendulum, tmp_path):
     stats = (np.array([0.1, -0.2], np.float32), np.array([0.3, 2.0], np.float32))
     prior = Prior.zero(pendulum, (16,), seed=3, state_stats=stats)
