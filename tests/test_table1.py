@@ -147,6 +147,23 @@ def test_every_run_of_a_planner_non_finite_exits_1_naming_it(tmp_path, capsys, m
     assert (out / "results.json").is_file()
 
 
+def test_summary_of_non_finite_runs_keeps_them_non_finite_without_warnings():
+    import math
+    import warnings
+
+    from sbnc.experiments.table1 import summarise
+
+    inf = float("inf")
+    raw = {"final": {"mppi": [[inf, inf], [1.0, 3.0]], "ps": [[1.0, 1.0], [2.0, 4.0]]}}
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        rows = summarise(raw, [0.3, 0.6])
+    assert rows[0]["MPPI"] == inf and math.isnan(rows[0]["MPPI_std"])
+    assert rows[1]["MPPI"] == 2.0 and rows[1]["MPPI_std"] == 1.0
+    assert rows[2]["theta0"] == "Average" and rows[2]["MPPI"] == inf
+    assert rows[2]["PS"] == 2.0 and rows[2]["PS_std"] == 1.0
+
+
 def test_table1_resume_keeps_finished_planners(tmp_path, capsys):
     """A sweep killed after some planners resumes from partial.json without replanning them."""
     import dataclasses

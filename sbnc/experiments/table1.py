@@ -156,6 +156,15 @@ def summarise(raw: dict[str, Any], thetas: list[float]) -> list[dict[str, Any]]:
     """
     import numpy as np
 
+    with np.errstate(invalid="ignore"):
+        # A non-finite run stays a non-finite cell: the table shows it and the CLI
+        # reports it, so numpy's inf - inf warning would only repeat that.
+        return _rows(raw, thetas)
+
+
+def _rows(raw: dict[str, Any], thetas: list[float]) -> list[dict[str, Any]]:
+    import numpy as np
+
     rows: list[dict[str, Any]] = []
     for i, theta in enumerate(thetas):
         row: dict[str, Any] = {"theta0": theta}
