@@ -6,7 +6,8 @@
 # runs/paper (ignored by git) and resumes there: carry runs/paper to continue it on a fresh
 # machine. Each stage may be capped with LIMIT_<STAGE> seconds (e.g. LIMIT_SELFPLAY=530);
 # "pack" bundles $OUT/res into one archive (the device returns at most 8 files).
-# table1-resume continues a Table I sweep from .gpu/table1-TASK/partial.json (carry .gpu).
+# table1-resume continues a Table I sweep from .gpu/table1-TASK/partial.json (carry .gpu);
+# table1-wide does the same for the equal-wall-clock sweeps (.gpu/table1-TASK-wide/).
 set -uo pipefail
 export PYTHONUNBUFFERED=1 NCCL_NVLS_ENABLE=0
 OUT=${OUT:-/tmp/out}
@@ -52,6 +53,13 @@ for stage in "$@"; do
                    cp ".gpu/table1-$TABLE1_TASK/partial.json" "$OUT/res/table1-$TABLE1_TASK/" 2>/dev/null
                    run capped TABLE1 python3 -m sbnc_cli table1 --preset paper --task "$TABLE1_TASK" \
                      ${TABLE1_ARGS:-} --out "$OUT/res/table1-$TABLE1_TASK" --resume ;;
+    # Equal wall-clock: every planner gets WIDE_SAMPLES (9 x 128) sequences per call.
+    table1-wide) for task in ${TABLE1_TASKS:-crane point_mass cube}; do
+                   name="table1-$task-wide"; mkdir -p "$OUT/res/$name"
+                   cp ".gpu/$name/partial.json" "$OUT/res/$name/" 2>/dev/null
+                   run capped TABLE1 python3 -m sbnc_cli table1 --preset paper --task "$task" \
+                     --samples "${WIDE_SAMPLES:-1152}" --out "$OUT/res/$name" --resume
+                 done ;;
     bench-mpc) run capped BENCH_MPC python3 benchmarks/bench_mpc.py --tasks crane cube --planner sbnc \
                  --iterations 5 --repeats 5 --json "$OUT/res/bench_mpc.json" ;;
     pack) tar czf "$OUT/res.tgz" -C "$OUT" res && rm -rf "$OUT/res" ;;
