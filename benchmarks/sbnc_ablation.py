@@ -66,6 +66,7 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "fpu_max_d1": {**FPU, "backup": "max", "first_play_depth": 1},
     "fpu_max_anneal_d2": {**FPU, "backup": "max", "anneal": 3.0, "first_play_depth": 2},
     "fpu_max_d2": {**FPU, "backup": "max", "first_play_depth": 2},
+    "fpu_max_anneal1_d2": {**FPU, "backup": "max", "anneal": 1.0, "first_play_depth": 2},
     "std_fpu_max_d2": {**FPU, **STD, "backup": "max", "first_play_depth": 2},
     "std_batched_max": {
         **STD,
