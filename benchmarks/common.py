@@ -12,6 +12,9 @@ import jax
 
 from sbnc.provenance import git_commit
 
+# Read when a benchmark starts, so a run that outlives a commit names the code it ran.
+START_COMMIT = git_commit()
+
 
 def call_times(fn: Callable[[], Any], repeats: int) -> list[float]:
     """Wall seconds of each of ``repeats`` calls of ``fn()``, waiting for JAX results."""
@@ -34,7 +37,7 @@ def first_call_then_repeats(fn: Callable[[], Any], repeats: int) -> tuple[float,
 
 
 def host_metadata(**extra: Any) -> dict[str, Any]:
-    """Where a benchmark ran: JAX device and platform, cores, machine, JAX, commit; + ``extra``."""
+    """Where a benchmark ran (device, cores, machine, JAX, start commit), + ``extra``."""
     device = jax.devices()[0]
     return dict(
         device=getattr(device, "device_kind", device.platform),
@@ -42,6 +45,6 @@ def host_metadata(**extra: Any) -> dict[str, Any]:
         cpu_count=os.cpu_count(),
         machine=platform.machine(),
         jax=jax.__version__,
-        commit=git_commit(),
+        commit=START_COMMIT,
         **extra,
     )
