@@ -67,6 +67,21 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "fpu_max_anneal_d2": {**FPU, "backup": "max", "anneal": 3.0, "first_play_depth": 2},
     "fpu_max_d2": {**FPU, "backup": "max", "first_play_depth": 2},
     "fpu_max_anneal1_d2": {**FPU, "backup": "max", "anneal": 1.0, "first_play_depth": 2},
+    # The urgency moved both ways: 0.05 tries siblings sooner, 0.5 commits harder.
+    "fpu005_max_anneal_d2": {
+        **FPU,
+        "first_play": 0.05,
+        "backup": "max",
+        "anneal": 3.0,
+        "first_play_depth": 2,
+    },
+    "fpu05_max_anneal_d2": {
+        **FPU,
+        "first_play": 0.5,
+        "backup": "max",
+        "anneal": 3.0,
+        "first_play_depth": 2,
+    },
     "std_fpu_max_d2": {**FPU, **STD, "backup": "max", "first_play_depth": 2},
     "std_batched_max": {
         **STD,
