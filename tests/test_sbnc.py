@@ -425,9 +425,11 @@ def test_config_and_registry():
     tuned = make_planner("sbnc", "point_mass")
     options = {**SBNC_TUNED_OPTIONS, **SBNC_STANDARDIZED}
     assert tuned == SBNC(num_samples=64, ucb_c=SBNC_UCB_C, **options)
-    # The cube keeps MPPI's weights with its published lambda.
+    # The cube keeps MPPI's weights with its published lambda, and its own urgency.
     cube = make_planner("sbnc", "cube")
     assert cube.weights == "mppi" and cube.temperature == 0.001 and cube.anneal == 3.0
+    assert cube.first_play == 0.5 and make_planner("sbnc", "cube_quarter").first_play == 0.2
+    assert make_planner("sbnc", "cube", variant="paper").first_play is None
     assert set(tuned.actions) == set(DEFAULT_ACTIONS) and tuned.actions == KEEP_FIRST_ACTIONS
     bad = [
         dict(actions=()),
