@@ -156,29 +156,23 @@ def summarise(raw: dict[str, Any], thetas: list[float]) -> list[dict[str, Any]]:
     """
     import numpy as np
 
+    # A non-finite run stays a non-finite cell: the table shows it and the CLI reports
+    # it, so numpy's inf - inf warning would only repeat that.
     with np.errstate(invalid="ignore"):
-        # A non-finite run stays a non-finite cell: the table shows it and the CLI
-        # reports it, so numpy's inf - inf warning would only repeat that.
-        return _rows(raw, thetas)
-
-
-def _rows(raw: dict[str, Any], thetas: list[float]) -> list[dict[str, Any]]:
-    import numpy as np
-
-    rows: list[dict[str, Any]] = []
-    for i, theta in enumerate(thetas):
-        row: dict[str, Any] = {"theta0": theta}
-        for name, finals in raw["final"].items():
+        rows: list[dict[str, Any]] = []
+        for i, theta in enumerate(thetas):
+            row: dict[str, Any] = {"theta0": theta}
+            for name, finals in raw["final"].items():
+                col = PLANNER_COLUMNS[name]
+                row[col] = float(np.mean(finals[i]))
+                row[f"{col}_std"] = float(np.std(finals[i]))
+            rows.append(row)
+        average: dict[str, Any] = {"theta0": "Average"}
+        for name in raw["final"]:
             col = PLANNER_COLUMNS[name]
-            row[col] = float(np.mean(finals[i]))
-            row[f"{col}_std"] = float(np.std(finals[i]))
-        rows.append(row)
-    average: dict[str, Any] = {"theta0": "Average"}
-    for name in raw["final"]:
-        col = PLANNER_COLUMNS[name]
-        means = [r[col] for r in rows]
-        average[col] = float(np.mean(means))
-        average[f"{col}_std"] = float(np.std(means))
+            means = [r[col] for r in rows]
+            average[col] = float(np.mean(means))
+            average[f"{col}_std"] = float(np.std(means))
     rows.append(average)
     return rows
 
