@@ -28,6 +28,8 @@ from sbnc.planners.sbnc import FINE_KEEP_FIRST_ACTIONS, KEEP_FIRST_ACTIONS
 FPU: dict[str, Any] = {"first_play": 0.2, "actions": KEEP_FIRST_ACTIONS}
 # MBD's weights with MBD's published temperature (tau = 0.1 on standardised rewards).
 STD: dict[str, Any] = {"weights": "standardized", "temperature": 0.1}
+# The tuned SBNC's search options (with the task's own weights).
+TUNED: dict[str, Any] = {**FPU, "backup": "max", "anneal": 3.0, "first_play_depth": 2}
 VARIANTS: dict[str, dict[str, Any]] = {
     "paper": {},
     "c1": {"ucb_c": 1.0},
@@ -64,24 +66,12 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "std_fpu_max_anneal_d1": {**FPU, **STD, "backup": "max", "anneal": 3.0, "first_play_depth": 1},
     "std_fpu_max_anneal_d2": {**FPU, **STD, "backup": "max", "anneal": 3.0, "first_play_depth": 2},
     "fpu_max_d1": {**FPU, "backup": "max", "first_play_depth": 1},
-    "fpu_max_anneal_d2": {**FPU, "backup": "max", "anneal": 3.0, "first_play_depth": 2},
+    "fpu_max_anneal_d2": TUNED,
     "fpu_max_d2": {**FPU, "backup": "max", "first_play_depth": 2},
     "fpu_max_anneal1_d2": {**FPU, "backup": "max", "anneal": 1.0, "first_play_depth": 2},
     # The urgency moved both ways: 0.05 tries siblings sooner, 0.5 commits harder.
-    "fpu005_max_anneal_d2": {
-        **FPU,
-        "first_play": 0.05,
-        "backup": "max",
-        "anneal": 3.0,
-        "first_play_depth": 2,
-    },
-    "fpu05_max_anneal_d2": {
-        **FPU,
-        "first_play": 0.5,
-        "backup": "max",
-        "anneal": 3.0,
-        "first_play_depth": 2,
-    },
+    "fpu005_max_anneal_d2": {**TUNED, "first_play": 0.05},
+    "fpu05_max_anneal_d2": {**TUNED, "first_play": 0.5},
     "std_fpu_max_d2": {**FPU, **STD, "backup": "max", "first_play_depth": 2},
     "std_batched_max": {
         **STD,
