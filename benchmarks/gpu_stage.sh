@@ -22,6 +22,15 @@ run() { echo "== $(date +%T) $*"; local t0=$SECONDS; "$@" 2>&1 | grep -v "it/s\]
 sbnc() { python3 -m sbnc_cli "$@"; }
 # capped NAME CMD...: CMD (a program, not a shell function) under LIMIT_NAME seconds.
 capped() { local var="LIMIT_$1"; shift; timeout -k 10 "${!var:-100000}" "$@"; }
+# table1_resumed NAME TASK ARGS...: a Table I sweep into $OUT/res/NAME, resumed from
+# .gpu/NAME/partial.json where one was carried, under LIMIT_TABLE1.
+table1_resumed() {
+  local name=$1 task=$2; shift 2
+  mkdir -p "$OUT/res/$name"
+  cp ".gpu/$name/partial.json" "$OUT/res/$name/" 2>/dev/null
+  run capped TABLE1 python3 -m sbnc_cli table1 --preset paper --task "$task" "$@" \
+    --out "$OUT/res/$name" --resume
+}
 for stage in "$@"; do
   case "$stage" in
     info) nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv
@@ -49,16 +58,10 @@ for stage in "$@"; do
     bench-latency) run capped BENCH_LATENCY python3 benchmarks/bench_latency.py --tasks crane \
                      --samples 128 1024 --batch 1 64 --unroll 1 4 --profile \
                      --xla-flags "" "--xla_gpu_enable_command_buffer=" --json "$OUT/res/bench_latency.json" ;;
-    table1-resume) mkdir -p "$OUT/res/table1-$TABLE1_TASK"
-                   cp ".gpu/table1-$TABLE1_TASK/partial.json" "$OUT/res/table1-$TABLE1_TASK/" 2>/dev/null
-                   run capped TABLE1 python3 -m sbnc_cli table1 --preset paper --task "$TABLE1_TASK" \
-                     ${TABLE1_ARGS:-} --out "$OUT/res/table1-$TABLE1_TASK" --resume ;;
+    table1-resume) table1_resumed "table1-$TABLE1_TASK" "$TABLE1_TASK" ${TABLE1_ARGS:-} ;;
     # Equal wall-clock: every planner gets WIDE_SAMPLES (9 x 128) sequences per call.
     table1-wide) for task in ${TABLE1_TASKS:-crane point_mass cube}; do
-                   name="table1-$task-wide"; mkdir -p "$OUT/res/$name"
-                   cp ".gpu/$name/partial.json" "$OUT/res/$name/" 2>/dev/null
-                   run capped TABLE1 python3 -m sbnc_cli table1 --preset paper --task "$task" \
-                     --samples "${WIDE_SAMPLES:-1152}" --out "$OUT/res/$name" --resume
+                   table1_resumed "table1-$task-wide" "$task" --samples "${WIDE_SAMPLES:-1152}"
                  done ;;
     bench-mpc) run capped BENCH_MPC python3 benchmarks/bench_mpc.py --tasks crane cube --planner sbnc \
                  --iterations 5 --repeats 5 --json "$OUT/res/bench_mpc.json" ;;
