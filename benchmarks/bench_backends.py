@@ -73,7 +73,7 @@ def bench(
     keys = jax.random.split(jax.random.PRNGKey(1), repeats + 1)
 
     def run(key: jax.Array) -> jax.Array:
-        return planner.plan(task, s0, key=key, iterations=iterations, backend=backend).best_cost
+        return planner.plan(task, s0, key=key, iterations=iterations, backend=backend).cost
 
     start = time.perf_counter()
     jax.block_until_ready(run(keys[0]))

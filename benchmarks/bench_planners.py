@@ -66,9 +66,7 @@ def bench_task(
         keys = iter(jax.random.split(jax.random.PRNGKey(0), repeats + 1))
 
         def run(planner=planner, keys=keys):
-            return planner.plan(
-                task, key=next(keys), iterations=iterations, backend=backend
-            ).best_cost
+            return planner.plan(task, key=next(keys), iterations=iterations, backend=backend).cost
 
         first, total = timed(run, repeats)
         per_iter = total / iterations

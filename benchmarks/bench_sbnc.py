@@ -47,7 +47,7 @@ def bench(
 
         def run(s0, keys, planner=planner):
             result = planner.plan(task, s0, keys=keys, iterations=iterations, backend=backend)
-            return result.best_cost, result.cost_history
+            return result.cost, result.cost_history
 
         start = time.perf_counter()
         compiled = jax.jit(run).lower(s0, keys).compile()
@@ -69,7 +69,7 @@ def bench(
                 run_s=run_s,
                 ms_per_iteration=1e3 * run_s / iterations,
                 runs_s=times,
-                mean_best_cost=float(best.mean()),
+                mean_cost=float(best.mean()),
             )
         )
     for row in rows:

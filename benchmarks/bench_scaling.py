@@ -117,7 +117,7 @@ def main() -> None:
 
         first_s, result, runs = first_call_then_repeats(plan, args.repeats)
         seconds = statistics.median(runs)
-        costs = np.asarray(result.best_cost)[: args.states]
+        costs = np.asarray(result.cost)[: args.states]
         if reference is None:
             reference = costs
         steps = batch * (planner.num_samples + 1) * task.horizon_steps * args.iterations
@@ -130,8 +130,8 @@ def main() -> None:
                 planned_states_per_s=batch / seconds,
                 sim_steps_per_s=steps / seconds,
                 # Where the batch went: devices holding it, and each one's share.
-                sharding=f"{len(result.best_cost.sharding.device_set)} x "
-                f"{result.best_cost.sharding.shard_shape(result.best_cost.shape)}",
+                sharding=f"{len(result.cost.sharding.device_set)} x "
+                f"{result.cost.sharding.shard_shape(result.cost.shape)}",
                 max_abs_cost_diff_vs_first=float(np.max(np.abs(costs - reference))),
             )
         )

@@ -60,7 +60,7 @@ def main() -> None:
     rows = [
         dict(
             seed=i,
-            cost=float(result.best_cost[i]),
+            cost=float(result.cost[i]),
             final_turn_deg=float(turn[i]),
             max_xy_from_grasp_m=float(xy[i]),
             height_change_m=float(dz[i]),

@@ -2,7 +2,8 @@
 
 Each variant is a set of SBNC constructor fields over the task's tuned ``sbnc-paper``
 settings (Alg. 1 as printed, with the tuned UCB constant). For every variant and task it
-prints the mean final cost per theta0, the average over theta0 and its spread (the
+prints the mean final cost (of the returned plans, re-simulated; ``--json`` also keeps the
+search's own) per theta0, the average over theta0 and its spread (the
 standard deviation of the per-theta0 means, Table I's robustness measure), and the
 deepest node of the seed-0 trace; ``--json`` keeps every number.
 
@@ -140,6 +141,8 @@ def main() -> None:
                 trace_max_depth=depth,
                 wall_s=wall,
                 final=raw["final"]["sbnc-paper"],
+                search_final=raw["search_final"]["sbnc-paper"],
+                engine=raw["engine"],
             )
             rows.append(row)
             print(

@@ -32,12 +32,12 @@ class Plans(NamedTuple):
 
     Attributes:
         best_x: best control knots per state, (B, K, m).
-        best_cost: their cost-to-go, (B,).
-        cost_history: best cost-to-go after each iteration, (B, T).
+        cost: their cost-to-go, re-simulated alone (``PlanResult.cost``), (B,).
+        cost_history: the search's best cost-to-go after each iteration, (B, T).
     """
 
     best_x: np.ndarray
-    best_cost: np.ndarray
+    cost: np.ndarray
     cost_history: np.ndarray
 
 
@@ -94,7 +94,7 @@ def plan_states(
         outputs.append(
             jax.tree.map(
                 lambda a, keep=keep: np.asarray(a[:keep]),
-                (result.best_x, result.best_cost, result.cost_history),
+                (result.best_x, result.cost, result.cost_history),
             )
         )
     return Plans(*(np.concatenate(parts) for parts in zip(*outputs, strict=True)))
@@ -106,7 +106,7 @@ class Dataset(NamedTuple):
     Attributes:
         states: flat state vectors s0, (N, state_dim).
         plans: planned control knots x (best_x), (N, K, m).
-        costs: their cost-to-go J(s0, x), (N,).
+        costs: their cost-to-go J(s0, x), re-simulated alone, (N,).
         cost_history: the planner's best cost after each iteration, (N, T).
         val_mask: True for the samples held out for validation, (N,).
     """

@@ -237,7 +237,7 @@ class SelfPlay:
         steps = iterations_to_threshold(plans.cost_history, threshold)
         metrics = {
             "heldout/prior_cost": float(np.mean(prior_cost)),
-            "heldout/hybrid_cost": float(np.mean(plans.best_cost)),
+            "heldout/hybrid_cost": float(np.mean(plans.cost)),
             "heldout/iterations_to_threshold": float(np.mean(steps)),
             "heldout/reached_fraction": float(np.mean(steps <= plans.cost_history.shape[1])),
         }
@@ -391,7 +391,7 @@ class SelfPlay:
         dataset = Dataset(
             states=np.asarray(task.state_vector(s0)),
             plans=plans.best_x,
-            costs=plans.best_cost,
+            costs=plans.cost,
             cost_history=plans.cost_history,
             val_mask=validation_mask(
                 cfg.states_per_iteration, cfg.val_fraction, _key(cfg.seed, iteration, _SPLIT)
@@ -442,7 +442,7 @@ class SelfPlay:
                 "loss/val_before": result.initial_val_loss,
                 "train/epochs": float(result.epochs),
                 "train/samples": float(train.sum()),
-                "dataset/planned_cost": float(np.mean(plans.best_cost)),
+                "dataset/planned_cost": float(np.mean(plans.cost)),
                 "time/generate_s": generate_s,
                 "time/train_s": train_s,
                 "time/eval_s": time.perf_counter() - start,

@@ -64,6 +64,7 @@ def plot_cost_curves(
     title: str | None = None,
     band: str = "std",
     log_y: bool = False,
+    finals: Mapping[str, np.ndarray] | None = None,
 ) -> None:
     """Plot cost curves, one line per name, as the mean over runs with a band.
 
@@ -76,6 +77,9 @@ def plot_cost_curves(
         band: "std" for mean +- one standard deviation, "ci95" for a 95% interval of
             the mean (1.96 standard errors), "none" for lines only.
         log_y: logarithmic y axis (linear if no plotted value is positive and finite).
+        finals: name -> (runs,) costs of the returned plans, re-simulated (what a table
+            reports), drawn as a diamond with its std at the last iteration in the curve's
+            colour; the curves themselves are the search's own costs.
     """
     # The object-oriented API draws without pyplot, so no global backend is chosen and no
     # figure is registered with a GUI manager.
@@ -113,9 +117,25 @@ def plot_cost_curves(
             for edge in (mean - spread, mean + spread):
                 ax.plot(x, edge, color=color, lw=0.8, alpha=0.8, zorder=2)
                 drawn.append(edge)
+        final = np.asarray(finals[name] if finals and name in finals else [], dtype=float)
+        # A run that diverged has no finite mean to draw (the table shows it as inf).
+        if final.size and np.isfinite(final).all():
+            final = final.ravel()
+            ax.errorbar(
+                x[-1:],
+                [final.mean()],
+                yerr=[final.std()],
+                fmt="D",
+                color=line.get_color(),
+                markeredgecolor="black",
+                capsize=3,
+                zorder=4,
+            )
+            drawn.append(np.array([final.mean() - final.std(), final.mean() + final.std()]))
     # Iterations are whole numbers: ticks at 1-2-5 steps (0, 20, ..., 100), never 2.5.
     ax.xaxis.set_major_locator(MaxNLocator(integer=True, steps=[1, 2, 5, 10]))
-    ax.set_xlabel(xlabel)
+    # Says what the diamonds are without a legend entry per planner.
+    ax.set_xlabel(f"{xlabel}   (◆ returned plan, re-simulated)" if finals else xlabel)
     ax.set_ylabel(ylabel)
     values = np.concatenate(drawn) if drawn else np.array([])
     values = values[np.isfinite(values)]

@@ -1,4 +1,11 @@
-"""Open-loop evaluation of plans: roll each plan out from its state and return its cost."""
+"""The cost of a plan: each plan rolled out alone, open loop, from its state.
+
+This is the one canonical rollout behind every cost a user reads. A search scores a
+sequence inside a batch of N + 1; on MJX a sequence's trajectory can depend (through
+float32 rounding, amplified by contacts) on what else is in that batch, so a search's
+best cost can be a lucky draw. Rolling each plan out as a batch of one, with the
+same backend and parameters, gives the cost of the plan that is returned.
+"""
 
 from __future__ import annotations
 
@@ -8,19 +15,47 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-from sbnc.backends import default_backend
+from sbnc.backends import CBackend, default_backend
 from sbnc.tasks.base import ModelParams, SimState, Task
+
+
+def plan_costs(
+    task: Task, backend: Any, s0: SimState, x: jax.Array, params: ModelParams
+) -> jax.Array:
+    """J(s0_b, x_b) of each plan of a batch, re-simulated as a batch of one (traceable).
+
+    The C engine rolls every sequence out independently, so one threaded call of the
+    whole batch gives each plan's batch-of-one trajectory bit for bit; any other backend
+    rolls the plans out one after another (``lax.map``), each in a batch of one.
+
+    Args:
+        task: the task.
+        backend: the rollout backend.
+        s0: initial states, leading axis B.
+        x: plans, (B, K, m).
+        params: model parameters per state, leading axis B.
+
+    Returns:
+        (B,) costs; a non-finite cost is +inf, as in the search.
+    """
+
+    def one(args: tuple[SimState, jax.Array, ModelParams]) -> jax.Array:
+        s, plan, p = args
+        traj = backend.rollout(task, p, s, task.knots_to_controls(plan)[None])
+        return task.trajectory_cost(jax.tree.map(lambda a: a[0], traj))
+
+    if isinstance(backend, CBackend):
+        costs = jax.vmap(lambda *args: one(args))(s0, x, params)
+    else:
+        costs = jax.lax.map(one, (s0, x, params))
+    return jnp.where(jnp.isfinite(costs), costs, jnp.inf)
 
 
 @partial(jax.jit, static_argnums=(0, 1))
 def _open_loop_cost(
     task: Task, backend: Any, s0: SimState, x: jax.Array, params: ModelParams
 ) -> jax.Array:
-    def one(s, plan, p):
-        traj = backend.rollout(task, p, s, task.knots_to_controls(plan)[None])
-        return task.trajectory_cost(jax.tree.map(lambda a: a[0], traj))
-
-    return jax.vmap(one)(s0, x, params)
+    return plan_costs(task, backend, s0, x, params)
 
 
 def open_loop_cost(
@@ -30,7 +65,7 @@ def open_loop_cost(
     backend: Any = None,
     params_batch: ModelParams | None = None,
 ) -> jax.Array:
-    """Cost-to-go J(s0, x) of each plan rolled out open loop from its state.
+    """Cost-to-go J(s0, x) of each plan rolled out alone, open loop, from its state.
 
     Args:
         task: the task.
@@ -40,7 +75,7 @@ def open_loop_cost(
         params_batch: model parameters per state; default nominal (f_sim).
 
     Returns:
-        (B,) costs.
+        (B,) costs, as :func:`plan_costs` computes them.
     """
     batch = s0_batch.qpos.shape[0]
     if params_batch is None:

@@ -55,7 +55,8 @@ def add_plan_parser(sub: argparse._SubParsersAction) -> None:
         "--backend",
         choices=BACKEND_NAMES,
         default=None,
-        help="rollout engine (default auto: MJX with a GPU, MuJoCo's C engine without)",
+        help="rollout engine (default auto: on an accelerator the faster of MJX and the C "
+        "engine for this run, measured once per machine; the C engine on a CPU)",
     )
     p.add_argument(
         "--prior",
@@ -200,7 +201,8 @@ def run_plan(args: argparse.Namespace) -> int:
         payload.update(
             dynamics_evaluations=int(state.evaluations),
             cost_history=history.tolist(),
-            final_cost=float(state.best_cost),
+            final_cost=float(result.cost[0]),
+            search_cost=float(result.search_cost[0]),
             best_x=np.asarray(state.best_x).tolist(),
         )
         if args.trace or args.plot_trace:
@@ -213,10 +215,16 @@ def run_plan(args: argparse.Namespace) -> int:
                 plot_search_trace(trace, args.plot_trace)
         xlabel = "solver iteration"
     payload["wall_s"] = time.perf_counter() - start
+    if args.mode == "mpc":
+        reading = f"episode cost {payload['final_cost']:.4g} (closed loop)"
+    else:
+        reading = (
+            f"final cost {payload['final_cost']:.4g} (the returned plan re-simulated; the "
+            f"search's own {payload['search_cost']:.4g})"
+        )
     print(
-        f"{args.planner} on {args.task}: final cost {payload['final_cost']:.4g} after "
-        f"{args.iterations} iterations, {payload['dynamics_evaluations']} simulation steps, "
-        f"{payload['wall_s']:.1f} s"
+        f"{args.planner} on {args.task}: {reading} after {args.iterations} iterations, "
+        f"{payload['dynamics_evaluations']} simulation steps, {payload['wall_s']:.1f} s"
     )
     if args.json_path:
         write_json(args.json_path, payload)

@@ -185,7 +185,7 @@ def test_mppi_plans_match_between_backends(task_name, request):
         for b in (C, MJX)
     ]
     c_res, mjx_res = results
-    assert np.isfinite(c_res.best_cost).all()
+    assert np.isfinite(c_res.cost).all()
     np.testing.assert_allclose(c_res.cost_history, mjx_res.cost_history, rtol=1e-3)
     np.testing.assert_allclose(c_res.best_x, mjx_res.best_x, atol=1e-3)
     np.testing.assert_array_equal(c_res.dynamics_evaluations, mjx_res.dynamics_evaluations)
@@ -276,10 +276,10 @@ def test_vmapped_plan_with_randomised_params_equals_single_plans(crane):
             backend=C,
             keys=keys[i : i + 1],
         )
-        np.testing.assert_allclose(batched.best_cost[i], single.best_cost[0], rtol=1e-6)
+        np.testing.assert_allclose(batched.cost[i], single.cost[0], rtol=1e-6)
         np.testing.assert_allclose(batched.best_x[i], single.best_x[0], rtol=1e-6, atol=1e-6)
     # Different models per state: the costs are not all one value.
-    assert len(set(np.asarray(batched.best_cost).tolist())) == 3
+    assert len(set(np.asarray(batched.cost).tolist())) == 3
 
 
 def test_release_frees_the_pools_and_caches_and_rollouts_still_work(pendulum):

@@ -63,12 +63,17 @@ def test_plan_writes_json_and_plot(tmp_path, capsys):
         "dynamics_evaluations",
         "cost_history",
         "final_cost",
+        "search_cost",
         "wall_s",
     ):
         assert key in data
     assert data["task"] == "pendulum" and data["iterations"] == 5
     assert len(data["cost_history"]) == 5
-    assert data["final_cost"] == data["cost_history"][-1] == min(data["cost_history"])
+    # The C engine (auto on this CPU) re-simulates the returned plan to its search cost.
+    assert data["backend"] == "c"
+    assert data["final_cost"] == data["search_cost"] == data["cost_history"][-1]
+    assert data["final_cost"] == min(data["cost_history"])
+    assert "re-simulated" in capsys.readouterr().out
     assert data["dynamics_evaluations"] == 5 * 9 * 50
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 

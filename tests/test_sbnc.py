@@ -241,7 +241,7 @@ def test_search_tree_invariants(small, searched):
         # Save Best is the lowest node cost, and the root's cost is J(s0, x0) >= it.
         cost = np.asarray(tree.cost)[:n]
         assert np.all(np.isfinite(cost))
-        assert float(result.best_cost[b]) == cost.min() == float(result.cost_history[b, -1])
+        assert float(result.search_cost[b]) == cost.min() == float(result.cost_history[b, -1])
         assert cost[0] >= cost[1:].min()
         # The state's iterate is the last expanded node's.
         np.testing.assert_array_equal(result.final.x[b], tree.data.x[n - 1])
@@ -286,7 +286,7 @@ def test_action_ordering(small):
     """Immediate: the action scales the step it triggers; literal: the next one."""
 
     def first_cost(planner):
-        return float(planner.plan(small, key=jax.random.PRNGKey(1), iterations=1).best_cost[0])
+        return float(planner.plan(small, key=jax.random.PRNGKey(1), iterations=1).cost[0])
 
     base = dict(num_samples=SAMPLES, psi0=0.0)
     grow = ((5.0, 1.0),)
@@ -396,8 +396,8 @@ def test_sbnc_escapes_the_cup_where_mppi_is_trapped(point_mass):
     sbnc = make_planner("sbnc", "point_mass", noise_level=theta0, ucb_c=0.01)
     mppi = make_planner("mppi", "point_mass", noise_level=theta0)
     assert sbnc.num_samples == mppi.num_samples == 64
-    ours = np.asarray(sbnc.plan(point_mass, s0, key=key, iterations=100).best_cost)
-    theirs = np.asarray(mppi.plan(point_mass, s0, key=key, iterations=100).best_cost)
+    ours = np.asarray(sbnc.plan(point_mass, s0, key=key, iterations=100).cost)
+    theirs = np.asarray(mppi.plan(point_mass, s0, key=key, iterations=100).cost)
     assert np.sum(ours < 1.0) >= 6, ours
     assert np.sum(theirs < 1.0) <= 2, theirs
     assert np.median(theirs) > 3.0, "MPPI should sit in the cup's local minimum"
@@ -487,7 +487,7 @@ def test_search_trace(searched, tmp_path):
         subtree[node["parent"]] += subtree[node["id"]]
     path = trace["best_path"]
     assert path[0] == 0
-    assert nodes[path[-1]]["cost"] == pytest.approx(float(result.best_cost[1]))
+    assert nodes[path[-1]]["cost"] == pytest.approx(float(result.search_cost[1]))
     for a, b in itertools.pairwise(path):
         assert nodes[b]["parent"] == a
     with pytest.raises(ValueError, match="unbatched"):

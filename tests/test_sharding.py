@@ -57,8 +57,8 @@ def compare(planner, task, backend, batch, rtol):
         np.testing.assert_allclose(a, b, rtol=rtol, atol=rtol)
         if not np.array_equal(a, b):
             inexact.append(jax.tree_util.keystr(path))
-    assert np.isfinite(np.asarray(single.best_cost)).all()
-    assert len(single.best_cost.sharding.device_set) == 1
+    assert np.isfinite(np.asarray(single.cost)).all()
+    assert len(single.cost.sharding.device_set) == 1
     return sharded, inexact
 
 def split_over_four(result, batch):
@@ -121,8 +121,8 @@ def test_sharded_plans_equal_unsharded_on_the_c_backend():
             planner = make_planner(name, "point_mass", num_samples=8)
             result, summary[name] = compare(planner, task, backend, 6, 1e-5)
             # 6 states do not split over 4 devices: planned as 8, trimmed, replicated.
-            assert result.best_cost.sharding.spec == PartitionSpec()
-            assert len(result.best_cost.sharding.device_set) == 4
+            assert result.cost.sharding.spec == PartitionSpec()
+            assert len(result.cost.sharding.device_set) == 4
             worlds.clear()
             result, _ = compare(planner, task, backend, 8, 1e-5)
             split_over_four(result, 8)
@@ -165,7 +165,7 @@ def test_sharded_plans_equal_unsharded_on_mjx():
         for name in ("mppi", "sbnc"):
             planner = make_planner(name, "pendulum", num_samples=8)
             result, summary[name] = compare(planner, task, MJXBackend(), 6, 1e-5)
-            assert len(result.best_cost.sharding.device_set) == 4
+            assert len(result.cost.sharding.device_set) == 4
         print(json.dumps(summary))
     """,
         timeout=300,

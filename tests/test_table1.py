@@ -50,11 +50,13 @@ def test_table1_quick_path_writes_every_file(tmp_path):
     with (out / "table1.csv").open() as f:
         rows = list(csv.DictReader(f))
     planners = ["DIAL", "MBD", "MPPI", "PS", "SBNC", "SBNC-paper"]
-    assert list(rows[0]) == ["theta0", *planners, *[f"{p}_std" for p in planners]]
+    extra = [f"{p}_{k}" for k in ("std", "search", "gap") for p in planners]
+    assert list(rows[0]) == ["theta0", *planners, *extra]
     assert [r["theta0"] for r in rows] == ["0.15", "0.3", "0.6", "Average"]
     results = json.loads((out / "results.json").read_text())
     for key in ("command", "commit", "device", "seeds", "final", "history", "trace"):
         assert key in results
+    assert results["engine"] == "c"  # auto on a CPU-only machine
     for planner, finals in results["final"].items():
         assert len(finals) == 3 and all(len(f) == 2 for f in finals), planner
         col = PLANNER_COLUMNS[planner]
@@ -62,8 +64,12 @@ def test_table1_quick_path_writes_every_file(tmp_path):
         for row, mean in zip(rows[:3], means, strict=True):
             assert abs(float(row[col]) - mean) < 1e-4 * max(1.0, abs(mean))
         assert abs(float(rows[3][col]) - sum(means) / 3) < 1e-4 * max(1.0, abs(means[0]))
-        # Histories are best-so-far curves that end at the reported final cost.
-        for hist, final in zip(results["history"][planner], finals, strict=True):
+        # Histories are the search's best-so-far curves; they end at its final cost, which
+        # on the C engine is the re-simulated one exactly.
+        searched = results["search_final"][planner]
+        assert searched == finals, planner
+        assert all(float(r[f"{col}_gap"]) == 0.0 for r in rows), planner
+        for hist, final in zip(results["history"][planner], searched, strict=True):
             for h, f in zip(hist, final, strict=True):
                 assert len(h) == 6 and h[-1] == f
                 assert all(b <= a for a, b in itertools.pairwise(h))
@@ -154,14 +160,43 @@ def test_summary_of_non_finite_runs_keeps_them_non_finite_without_warnings():
     from sbnc.experiments.table1 import summarise
 
     inf = float("inf")
-    raw = {"final": {"mppi": [[inf, inf], [1.0, 3.0]], "ps": [[1.0, 1.0], [2.0, 4.0]]}}
+    finals = {"mppi": [[inf, inf], [1.0, 3.0]], "ps": [[1.0, 1.0], [2.0, 4.0]]}
+    raw = {"final": finals, "search_final": finals}
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         rows = summarise(raw, [0.3, 0.6])
     assert rows[0]["MPPI"] == inf and math.isnan(rows[0]["MPPI_std"])
+    assert rows[0]["MPPI_gap"] == 0.0  # diverged in the search and re-simulated alike
     assert rows[1]["MPPI"] == 2.0 and rows[1]["MPPI_std"] == 1.0
     assert rows[2]["theta0"] == "Average" and rows[2]["MPPI"] == inf
     assert rows[2]["PS"] == 2.0 and rows[2]["PS_std"] == 1.0
+
+
+def test_cells_whose_search_cost_is_off_the_re_simulated_one_are_marked(tmp_path):
+    from sbnc.experiments.table1 import Table1Config, summarise, write_outputs
+
+    raw = {
+        "engine": "mjx",
+        "final": {"mppi": [[1.0, 3.0], [2.0, 2.0]], "ps": [[1.0, 1.0], [2.0, 4.0]]},
+        # MPPI's second run at theta0 0.3 was scored 2.9 in the search: 3.4% off.
+        "search_final": {"mppi": [[1.0, 2.9], [2.0, 2.0]], "ps": [[1.0, 1.0], [2.0, 4.0]]},
+        "history": {
+            "mppi": [[[1.0], [2.9]], [[2.0], [2.0]]],
+            "ps": [[[1.0], [1.0]], [[2.0], [4.0]]],
+        },
+    }
+    rows = summarise(raw, [0.3, 0.6])
+    assert rows[0]["MPPI"] == 2.0 and rows[0]["MPPI_search"] == pytest.approx(1.95)
+    assert rows[0]["MPPI_gap"] == pytest.approx(0.1 / 2.9)
+    assert rows[1]["MPPI_gap"] == 0.0 and rows[2]["MPPI_gap"] == rows[0]["MPPI_gap"]
+    config = Table1Config(task="pendulum", thetas=(0.3, 0.6), seeds=2, iterations=1)
+    write_outputs(tmp_path, config, raw, rows, {})
+    lines = (tmp_path / "table1.md").read_text().splitlines()
+    assert "mjx engine" in lines[0] and "re-simulated" in lines[0]
+    body = {line.split(" | ")[0]: line for line in lines if line.startswith("| ")}
+    assert body["| 0.3"].count("†") == 1 and body["| 0.3"].split(" | ")[1].endswith("†")
+    assert "†" not in body["| 0.6"]
+    assert body["| Average"].split(" | ")[1].endswith("†")
 
 
 def test_table1_resume_keeps_finished_planners(tmp_path, capsys):
@@ -201,6 +236,12 @@ def test_table1_resume_keeps_finished_planners(tmp_path, capsys):
     assert results["wall_s"]["mppi"] == 12345.0 and set(results["final"]) == {"mppi", "ps"}
     assert results["final"]["mppi"] == first["final"]["mppi"]
     assert not (out / PARTIAL).exists(), "the finished sweep removes its partial file"
+    # A partial file without the search's costs (older code) or from another engine is
+    # planned again.
+    for stale in ({"search_final": {}}, {"engine": "mjx"}):
+        write_json(out / PARTIAL, {"config": _config_json(config), **first, **stale})
+        assert main([*argv, "--resume"]) == 0
+        assert json.loads((out / "results.json").read_text())["wall_s"]["mppi"] != 12345.0
     # Without --resume, or for another configuration, the partial file is ignored.
     write_json(out / PARTIAL, {"config": _config_json(config), **first})
     assert main(argv) == 0

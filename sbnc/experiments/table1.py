@@ -28,6 +28,10 @@ PLANNER_COLUMNS: dict[str, str] = {
 }
 NOMINAL_THETA0 = 0.3
 PAPER_THETAS = (0.075, 0.15, 0.3, 0.6, 1.2)
+RUN_FIELDS = ("final", "search_final", "history", "configs", "wall_s")
+"""The per-planner fields of a sweep's raw numbers (what a resumed sweep keeps)."""
+SEARCH_GAP = 0.01
+"""A cell is marked where some run's search cost is off its re-simulated cost by more."""
 
 
 @dataclass(frozen=True)
@@ -81,9 +85,11 @@ def run_sweep(
             them so that a killed sweep resumes after its last finished planner.
 
     Returns:
-        A dict with ``final`` (planner -> [theta][seed] final cost), ``history``
-        (planner -> [theta][seed][iteration]), ``configs`` and, for SBNC, the search
-        trace of the nominal-theta0 (or first) run with seed 0 under ``trace``.
+        A dict with ``final`` (planner -> [theta][seed] cost of the returned plan,
+        re-simulated), ``search_final`` (the same runs' search's own final cost),
+        ``history`` (planner -> [theta][seed][iteration], the search's best cost),
+        ``configs``, ``engine`` (the backend that ran) and, for SBNC, the search trace of
+        the nominal-theta0 (or first) run with seed 0 under ``trace``.
     """
     import jax
     import jax.numpy as jnp
@@ -102,13 +108,25 @@ def run_sweep(
     s0 = jax.tree.map(lambda a: jnp.broadcast_to(a, (batch, *a.shape)), task.initial_state())
     levels = jnp.repeat(jnp.asarray(thetas, jnp.float32), seeds)
     trace_theta = thetas.index(NOMINAL_THETA0) if NOMINAL_THETA0 in thetas else 0
-    out: dict[str, Any] = {"final": {}, "history": {}, "configs": {}, "wall_s": {}}
-    previous = done or {"final": {}}
+    out: dict[str, Any] = {
+        "engine": backend.name,
+        "final": {},
+        "search_final": {},
+        "history": {},
+        "configs": {},
+        "wall_s": {},
+    }
+    # Only planners whose re-simulated and search costs were both kept, on this engine,
+    # are reused.
+    previous = done or {}
+    reusable = set(previous.get("search_final", {})) & set(previous.get("final", {}))
+    if previous.get("engine") != backend.name:
+        reusable = set()
     bar = progress_bar(config.planners, desc=f"table1 {config.task}", disable=not progress)
     for name in bar:
         bar.set_postfix_str(name)
-        if name in previous["final"]:
-            for field in ("final", "history", "configs", "wall_s"):
+        if name in reusable:
+            for field in RUN_FIELDS:
                 out[field][name] = previous[field][name]
             for field in ("dynamics_evaluations", "trace", "trace_theta0"):
                 if field in previous and field not in out:
@@ -132,7 +150,8 @@ def run_sweep(
         )
         history = np.asarray(result.cost_history).reshape(len(thetas), seeds, -1)
         out["wall_s"][name] = time.perf_counter() - start
-        out["final"][name] = history[:, :, -1].tolist()
+        out["final"][name] = np.asarray(result.cost).reshape(len(thetas), seeds).tolist()
+        out["search_final"][name] = history[:, :, -1].tolist()
         out["history"][name] = history.tolist()
         out["configs"][name] = planner.config_dict()
         out["dynamics_evaluations"] = int(result.dynamics_evaluations[0])
@@ -150,9 +169,12 @@ def run_sweep(
 def summarise(raw: dict[str, Any], thetas: list[float]) -> list[dict[str, Any]]:
     """Table rows: mean and std over seeds per theta0, then an ``Average`` row.
 
-    The Average row holds the mean over theta0 of the per-theta0 means, and as its
-    ``_std`` the standard deviation of those means across theta0 — the spread the
-    paper compares (robustness to the initial noise level).
+    A cell's value is the mean re-simulated cost of the returned plans; ``_search`` is
+    the mean of the search's own final costs and ``_gap`` the largest relative
+    difference between the two over the cell's runs. The Average row holds the mean over
+    theta0 of the per-theta0 means, and as its ``_std`` the standard deviation of those
+    means across theta0 — the spread the paper compares (robustness to the initial noise
+    level); its ``_gap`` is the largest of the column's.
     """
     import numpy as np
 
@@ -164,8 +186,14 @@ def summarise(raw: dict[str, Any], thetas: list[float]) -> list[dict[str, Any]]:
             row: dict[str, Any] = {"theta0": theta}
             for name, finals in raw["final"].items():
                 col = PLANNER_COLUMNS[name]
-                row[col] = float(np.mean(finals[i]))
-                row[f"{col}_std"] = float(np.std(finals[i]))
+                cost = np.asarray(finals[i], dtype=float)
+                search = np.asarray(raw["search_final"][name][i], dtype=float)
+                row[col] = float(np.mean(cost))
+                row[f"{col}_std"] = float(np.std(cost))
+                row[f"{col}_search"] = float(np.mean(search))
+                gap = np.abs(cost - search) / np.maximum(np.abs(search), 1e-12)
+                # inf - inf (a run that diverged in both) is no disagreement.
+                row[f"{col}_gap"] = float(np.max(np.where(cost == search, 0.0, gap)))
             rows.append(row)
         average: dict[str, Any] = {"theta0": "Average"}
         for name in raw["final"]:
@@ -173,6 +201,8 @@ def summarise(raw: dict[str, Any], thetas: list[float]) -> list[dict[str, Any]]:
             means = [r[col] for r in rows]
             average[col] = float(np.mean(means))
             average[f"{col}_std"] = float(np.std(means))
+            average[f"{col}_search"] = float(np.mean([r[f"{col}_search"] for r in rows]))
+            average[f"{col}_gap"] = float(max(r[f"{col}_gap"] for r in rows))
     rows.append(average)
     return rows
 
@@ -195,13 +225,16 @@ def write_outputs(
     written = []
 
     csv_path = out_dir / "table1.csv"
-    write_csv(csv_path, rows, ["theta0", *cols, *[f"{c}_std" for c in cols]])
+    extra = [f"{c}_{k}" for k in ("std", "search", "gap") for c in cols]
+    write_csv(csv_path, rows, ["theta0", *cols, *extra])
     written.append(csv_path)
 
     md = [
-        f"Cost-to-go after {config.iterations} calls with varying theta0 "
-        f"({config.task}, mean ± std over {config.seeds} seeds; Average: mean ± std "
-        "of the per-theta0 means).",
+        f"Cost-to-go of the returned plan, re-simulated alone, after {config.iterations} "
+        f"calls with varying theta0 ({config.task}, {raw['engine']} engine, mean ± std over "
+        f"{config.seeds} seeds; Average: mean ± std of the per-theta0 means). † marks a cell "
+        f"where some run's search cost differs from its re-simulated cost by more than "
+        f"{SEARCH_GAP:.0%}.",
         "",
         "| θ0 | " + " | ".join(cols) + " |",
         "|---|" + "---|" * len(cols),
@@ -212,7 +245,8 @@ def write_outputs(
         cells = []
         for c in cols:
             cell = f"{row[c]:.4g} ± {row[c + '_std']:.2g}"
-            cells.append(f"**{cell}**" if row[c] == best else cell)
+            cell = f"**{cell}**" if row[c] == best else cell
+            cells.append(f"{cell} †" if row[c + "_gap"] > SEARCH_GAP else cell)
         md.append(f"| {label} | " + " | ".join(cells) + " |")
     md_path = out_dir / "table1.md"
     write_text(md_path, "\n".join(md) + "\n")
@@ -224,6 +258,7 @@ def write_outputs(
     plot_cost_curves(
         {PLANNER_COLUMNS[n]: np.asarray(h)[nominal] for n, h in raw["history"].items()},
         fig3,
+        finals={PLANNER_COLUMNS[n]: np.asarray(f)[nominal] for n, f in raw["final"].items()},
         title=f"{config.task}, θ0 = {thetas[nominal]:g} (mean ± std over seeds)",
         log_y=True,
     )

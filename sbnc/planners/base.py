@@ -32,6 +32,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from sbnc.backends import default_backend
 from sbnc.mpc import MPCResult, run_mpc
 from sbnc.progress import bar
+from sbnc.rollout import plan_costs
 from sbnc.tasks.base import ModelParams, SimState, Task
 
 Array = jax.Array
@@ -116,17 +117,24 @@ class Proposal(NamedTuple):
 class PlanResult(NamedTuple):
     """The outcome of planning a batch of initial states.
 
+    ``cost`` is what to report: the cost of the returned plan, re-simulated alone
+    (:func:`sbnc.rollout.plan_costs`). ``search_cost`` and ``cost_history`` are the search's
+    own scores, read inside batches of N + 1 sequences; on MJX they can differ from it.
+
     Attributes:
         best_x: best control knots per state, (B, K, m).
-        best_cost: their cost-to-go, (B,).
-        cost_history: best cost-to-go after each iteration, (B, T).
+        cost: cost-to-go of ``best_x``, re-simulated as a batch of one, (B,).
+        search_cost: the search's own best cost-to-go (the cost ``best_x`` had when it
+            was found), (B,).
+        cost_history: the search's best cost-to-go after each iteration, (B, T).
         dynamics_evaluations: simulation steps spent per state, (B,).
         iterations: SBPC iterations done per state (T).
         final: the final planner states (batched), e.g. to read the SBNC tree.
     """
 
     best_x: Array
-    best_cost: Array
+    cost: Array
+    search_cost: Array
     cost_history: Array
     dynamics_evaluations: Array
     iterations: int
@@ -553,7 +561,8 @@ def _plan_batch(
     final, history = jax.lax.scan(body, state, jnp.arange(iterations))
     return PlanResult(
         best_x=final.best_x,
-        best_cost=final.best_cost,
+        cost=plan_costs(task, backend, s0, final.best_x, params),
+        search_cost=final.best_cost,
         cost_history=history.T,
         dynamics_evaluations=final.evaluations,
         iterations=iterations,

@@ -1,0 +1,73 @@
+"""The cost a user reads is the cost of the returned plan, re-simulated alone."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from sbnc.backends import CBackend, MJXBackend
+from sbnc.planners import make_planner
+from sbnc.rollout import open_loop_cost, plan_costs
+
+
+def _alone(task, backend, s0, x):
+    """Each plan rolled out by itself, in its own call, as a user would check it."""
+    one = jax.jit(
+        lambda s, plan: task.trajectory_cost(
+            jax.tree.map(
+                lambda a: a[0],
+                backend.rollout(task, task.nominal_params(), s, task.knots_to_controls(plan)[None]),
+            )
+        )
+    )
+    return np.array(
+        [float(one(jax.tree.map(lambda a, i=i: a[i], s0), x[i])) for i in range(len(x))]
+    )
+
+
+CASES = [
+    *(("crane", name) for name in ("mppi", "dial", "mbd", "ps", "sbnc", "sbnc-paper")),
+    ("point_mass", "sbnc"),
+    ("cube", "sbnc"),
+]
+
+
+@pytest.mark.parametrize(("task_name", "planner_name"), CASES)
+def test_reported_cost_is_the_re_simulated_search_cost_on_the_c_engine(task_name, planner_name):
+    """C rollouts are independent of their batch, so the two costs agree bit for bit."""
+    from sbnc.tasks import get_task
+
+    task = get_task(task_name)
+    planner = make_planner(planner_name, task_name, num_samples=8)
+    s0 = task.sample_initial_states(jax.random.PRNGKey(0), 2)
+    result = planner.plan(task, s0, key=jax.random.PRNGKey(1), iterations=3, backend=CBackend())
+    cost, search = np.asarray(result.cost), np.asarray(result.search_cost)
+    assert np.isfinite(cost).all()
+    np.testing.assert_array_equal(cost, search)
+    np.testing.assert_array_equal(cost, np.asarray(result.cost_history)[:, -1])
+    np.testing.assert_array_equal(cost, _alone(task, CBackend(), s0, result.best_x))
+
+
+def test_mjx_reported_cost_is_the_plan_rolled_out_alone(pendulum):
+    """On MJX the reported cost is the batch-of-one rollout of each returned plan."""
+    backend = MJXBackend()
+    planner = make_planner("mppi", "pendulum", num_samples=8)
+    s0 = pendulum.sample_initial_states(jax.random.PRNGKey(0), 3)
+    result = planner.plan(pendulum, s0, key=jax.random.PRNGKey(1), iterations=3, backend=backend)
+    alone = _alone(pendulum, backend, s0, result.best_x)
+    np.testing.assert_array_equal(np.asarray(result.cost), alone)
+    # open_loop_cost is the same canonical rollout.
+    np.testing.assert_array_equal(
+        np.asarray(open_loop_cost(pendulum, s0, result.best_x, backend)), alone
+    )
+    np.testing.assert_allclose(result.cost, result.search_cost, rtol=1e-5)
+
+
+def test_plan_costs_turn_non_finite_costs_into_inf(pendulum):
+    s0 = jax.tree.map(lambda a: a[None], pendulum.initial_state())
+    x = jnp.full((1, pendulum.num_knots, pendulum.nu), jnp.nan)
+    params = jax.tree.map(lambda a: a[None], pendulum.nominal_params())
+    cost = plan_costs(pendulum, CBackend(), s0, x, params)
+    assert cost.shape == (1,) and cost[0] == jnp.inf
