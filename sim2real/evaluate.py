@@ -152,6 +152,7 @@ def evaluate(
     closed: dict[str, dict[str, np.ndarray]] = {}
     raw = {
         "task": task_name,
+        "engine": backend.name,
         "config": asdict(config),
         "planner": planner.config_dict(),
         "curves_all": {k: v.tolist() for k, v in curves.items()},

@@ -70,6 +70,7 @@ def test_sim2real_quick_path_writes_every_file(checkpoint, tmp_path):
     for key in ("command", "commit", "device"):
         assert key in data
     assert data["complete"] is True
+    assert data["engine"] == "c"  # auto on a CPU-only machine
     lm = np.asarray(data["curves_all"]["pi_LM"])
     assert lm.shape == (4, 5)
     # pi_LM does not iterate: each run's curve is one constant, its open-loop cost.
