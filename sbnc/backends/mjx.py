@@ -47,9 +47,13 @@ class MJXBackend:
         Returns:
             The state after every step, shape (B, H, ...).
         """
-        base = task.mjx_model if self.impl == "jax" else _warp_model(task)
-        model = base.replace(**params)
-        data0 = mjx.make_data(model, impl=self.impl).replace(qpos=s0.qpos, qvel=s0.qvel)
+        if self.impl == "jax":
+            model = task.mjx_model.replace(**params)
+            data0 = mjx.make_data(model)
+        else:
+            base, data0 = _warp_model_and_data(task)
+            model = base.replace(**params)
+        data0 = data0.replace(qpos=s0.qpos, qvel=s0.qvel)
 
         def one(ctrl_seq: jax.Array) -> Trajectory:
             def body(data: mjx.Data, u: jax.Array) -> tuple[mjx.Data, Trajectory]:
@@ -62,7 +66,7 @@ class MJXBackend:
 
 
 _WARP_MODELS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
-"""Each task's Warp model, built on first use (tasks are frozen, so it lives here)."""
+"""Each task's Warp model and initial data, built on first use (tasks are frozen)."""
 
 
 def require_warp() -> None:
@@ -78,8 +82,31 @@ def require_warp() -> None:
         raise ValueError("the warp backend needs an NVIDIA GPU visible to JAX; use mjx or c")
 
 
-def _warp_model(task: TaskProtocol) -> mjx.Model:
+def _warp_model_and_data(task: TaskProtocol) -> tuple[mjx.Model, mjx.Data]:
+    """The task's Warp model and default data, as concrete arrays.
+
+    Both are built from the ``mujoco.MjModel`` (Warp's ``make_data`` takes no ``mjx.Model``)
+    and evaluated eagerly even when the first call is traced: built inside a trace they
+    would hold that trace's tracers, and the cache would leak them into the next jit.
+    """
     if task not in _WARP_MODELS:
         require_warp()
-        _WARP_MODELS[task] = mjx.put_model(task.mj_model, impl="warp")
+        with jax.ensure_compile_time_eval():
+            model = mjx.put_model(task.mj_model, impl="warp")
+            data = mjx.make_data(task.mj_model, impl="warp")
+        _WARP_MODELS[task] = (_quiet_iteration_limit(model), data)
     return _WARP_MODELS[task]
+
+
+def _quiet_iteration_limit(model: mjx.Model) -> mjx.Model:
+    """``model`` without Warp's per-step "solver iterations limit reached" message.
+
+    The tasks run one solver iteration on purpose (as MJX and the C engine do), so Warp
+    reaching that limit is the expected case, not an overflow; the other overflow
+    warnings (constraint and contact buffers) stay on.
+    """
+    from mujoco.mjx.warp import mjwp_types
+
+    option = model.opt._impl
+    quiet = int(option.warn_overflow) & ~int(mjwp_types.OverflowType.ITERATIONS)
+    return model.replace(opt=model.opt.replace(_impl=option.replace(warn_overflow=quiet)))
