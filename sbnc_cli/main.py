@@ -10,6 +10,7 @@ from pathlib import Path
 
 from sbnc.diagnostics import count_divergences
 from sbnc.outputs import one_line
+from sbnc_cli.backend import auto_backend
 
 
 class OneLineErrorParser(argparse.ArgumentParser):
@@ -121,7 +122,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     command = f"sbnc {args.command}"
     try:
         configure_process(args)
-        with count_divergences() as divergences:
+        with count_divergences() as divergences, auto_backend(args):
             code = args.func(args)
         if divergences.diverged:
             print(f"{command}: {divergences.summary()}", file=sys.stderr)

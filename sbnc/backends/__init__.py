@@ -9,6 +9,11 @@ vmapped MJX rollouts of contact-rich models can deadlock XLA's CPU runtime).
 The C backend counts its diverging rollouts instead of letting MuJoCo print a warning per
 rollout; :func:`count_divergences` and :func:`divergence_counts` (from
 :mod:`sbnc.diagnostics`) read the tally.
+
+``auto`` without a shape is the platform's default (C on a CPU, MJX on an accelerator);
+:func:`~sbnc.backends.select.choose_backend` picks by measured cost for a batch shape, and
+a command makes ``auto`` follow such a choice with
+:func:`~sbnc.backends.select.resolving_auto`.
 """
 
 from __future__ import annotations
@@ -18,6 +23,7 @@ import jax
 from sbnc.backends.base import Backend
 from sbnc.backends.c import CBackend
 from sbnc.backends.mjx import MJXBackend, require_warp
+from sbnc.backends.select import Choice, choose_backend, resolved_auto, resolving_auto
 from sbnc.diagnostics import count_divergences, divergence_counts
 
 BACKEND_NAMES: tuple[str, ...] = ("auto", "mjx", "c", "warp")
@@ -28,15 +34,17 @@ def get_backend(name: str = "auto") -> Backend:
 
     Args:
         name: ``"mjx"``, ``"c"``, ``"warp"`` (MJX on MuJoCo Warp, NVIDIA GPUs with
-            ``warp-lang``), or ``"auto"``: MJX when JAX's default device is an accelerator
-            (GPU or TPU), else the C engine.
+            ``warp-lang``), or ``"auto"``: inside a
+            :func:`~sbnc.backends.select.resolving_auto` block the backend it resolves to,
+            else MJX when JAX's default device is an accelerator (GPU or TPU) and the C
+            engine on a CPU.
 
     Raises:
         ValueError: for an unknown name (the message lists the valid ones), or ``"warp"``
             where Warp cannot run (the message says what is missing).
     """
     if name == "auto":
-        name = "c" if jax.default_backend() == "cpu" else "mjx"
+        name = resolved_auto() or ("c" if jax.default_backend() == "cpu" else "mjx")
     if name == "mjx":
         return MJXBackend()
     if name == "c":
@@ -56,9 +64,12 @@ __all__ = [
     "BACKEND_NAMES",
     "Backend",
     "CBackend",
+    "Choice",
     "MJXBackend",
+    "choose_backend",
     "count_divergences",
     "default_backend",
     "divergence_counts",
     "get_backend",
+    "resolving_auto",
 ]
