@@ -8,7 +8,14 @@
 <mujoco model="crane">
   <compiler angle="radian" autolimits="true"/>
 
-  <option timestep="0.01" integrator="implicitfast" iterations="1" ls_iterations="5"/>
+  <!-- Stages the model never uses, off for both engines: nothing collides (below), and there
+       are no equality constraints or frictionloss. The physics is unchanged (identical C
+       rollouts); MJX prunes these stages from the model's sizes already. Springs stay on
+       although every stiffness is 0: skipping them reorders MJX's float32 sums, which the
+       cable's chaotic swing grows into cost differences far above rounding. -->
+  <option timestep="0.01" integrator="implicitfast" iterations="1" ls_iterations="5">
+    <flag contact="disable" equality="disable" frictionloss="disable"/>
+  </option>
 
   <visual>
     <global offwidth="1280" offheight="720"/>
