@@ -7,14 +7,15 @@ With ``--profile`` it also counts the GPU kernels one rollout launches, read fro
 profiler trace (``jax.profiler.trace(..., create_perfetto_trace=True)``), per physics step.
 
 Settings that change the launch count are measured as variants: ``--unroll`` (physics steps
-per loop iteration of the rollout's scan) in-process, and XLA flags (e.g. command buffers,
-``--xla-flags "--xla_gpu_enable_command_buffer=FUSION,CUSTOM_CALL,WHILE,CONDITIONAL"``), each
-in a fresh child process because XLA reads its flags once.
+per loop iteration of the rollout's scan) in-process, and XLA flag sets, each in a fresh
+child process because XLA reads its flags once. ``--xla-flags=SET`` is given once per set
+and needs the ``=``: a set starts with ``--``, which argparse would otherwise take for an
+option of this script. ``--backends`` adds Warp and the C engine to the same cells.
 
 Example (on the GPU):
     python benchmarks/bench_latency.py --tasks crane cube --samples 1 128 1024 8192 \\
-        --batch 1 64 --unroll 1 4 --profile --xla-flags "" "--xla_gpu_enable_command_buffer=" \\
-        --json bench_latency.json
+        --batch 1 64 --unroll 1 4 --profile --xla-flags= \\
+        --xla-flags=--xla_gpu_enable_command_buffer= --json bench_latency.json
 """
 
 from __future__ import annotations
@@ -60,96 +61,114 @@ def kernels_per_call(fn: Any) -> int | None:
 
 
 def measure(args: argparse.Namespace, flags: str) -> list[dict[str, Any]]:
-    """Time every (task, unroll, N, B) cell in this process (XLA flags already set)."""
+    """Time every (task, backend, unroll, N, B, planner) cell here (XLA flags already set).
+
+    The rollout cell costs seeded random plans, so each row also carries the median cost
+    and, for the second and later backends, the largest relative cost difference from the
+    first backend's on the same plans.
+    """
     import jax
     import jax.numpy as jnp
     from common import call_times
 
-    from sbnc.backends.mjx import MJXBackend
+    from sbnc.backends import CBackend, MJXBackend, require_warp
+    from sbnc.backends.select import rollout_costs_fn
     from sbnc.planners import make_planner
     from sbnc.tasks import get_task
 
+    if "warp" in args.backends:
+        require_warp()
     rows = []
+    reference: dict[tuple, np.ndarray] = {}
     for task_name in args.tasks:
         task = get_task(task_name)
         steps = task.horizon_steps
-        for unroll in args.unroll:
-            backend = MJXBackend(unroll=unroll)
-            for n in args.samples:
-                planner = make_planner("mppi", task_name, num_samples=n)
-                for batch in args.batch:
-                    s0 = jax.tree.map(
-                        lambda a, b=batch: jnp.broadcast_to(a, (b, *a.shape)), task.initial_state()
+        for name in args.backends:
+            for unroll in args.unroll if name != "c" else [1]:
+                backend = (
+                    CBackend()
+                    if name == "c"
+                    else MJXBackend(
+                        name=name, unroll=unroll, impl="warp" if name == "warp" else "jax"
                     )
-                    params = jax.tree.map(
-                        lambda a, b=batch: jnp.broadcast_to(a, (b, *a.shape)), task.nominal_params()
-                    )
-                    x = jnp.broadcast_to(
-                        task.nominal_controls(), (batch, n + 1, task.num_knots, task.nu)
-                    )
-
-                    @jax.jit
-                    def rollout(s0, params, x, task=task, backend=backend):
-                        def one(s, p, xs):
-                            traj = backend.rollout(task, p, s, task.knots_to_controls(xs))
-                            return jax.vmap(task.trajectory_cost)(traj)
-
-                        return jax.vmap(one)(s0, params, x)
-
-                    keys = jax.random.split(jax.random.PRNGKey(0), batch)
-                    states = jax.vmap(
-                        lambda k, s, p, pl=planner, t=task, b=backend: pl.init(
-                            t, None, k, s0=s, params=p, backend=b
+                )
+                for n in args.samples:
+                    for batch in args.batch:
+                        rollout = rollout_costs_fn(task, backend, batch, n + 1)
+                        costs = np.asarray(jax.block_until_ready(rollout()))
+                        ref = reference.setdefault((task_name, n, batch), costs)
+                        diff = float(np.nanmax(np.abs(costs - ref) / np.abs(ref)))
+                        s0, params = (
+                            jax.tree.map(
+                                lambda a, b=batch: jnp.broadcast_to(a, (b, *a.shape)), tree
+                            )
+                            for tree in (task.initial_state(), task.nominal_params())
                         )
-                    )(keys, s0, params)
-                    step = jax.jit(jax.vmap(planner.step))
-                    cells = {
-                        "rollout": lambda r=rollout, s=s0, p=params, xx=x: r(s, p, xx),
-                        "sbpc_iteration": lambda st=step, ss=states: st(ss),
-                    }
-                    for what, fn in cells.items():
-                        jax.block_until_ready(fn())  # compile
-                        times = call_times(fn, args.repeats)
-                        wall = float(np.median(times))
-                        kernels = kernels_per_call(fn) if args.profile else None
-                        row = dict(
-                            task=task_name,
-                            what=what,
-                            samples=n,
-                            batch=batch,
-                            unroll=unroll,
-                            xla_flags=flags,
-                            ms=1e3 * wall,
-                            ms_per_physics_step=1e3 * wall / steps,
-                            sim_steps_per_s=batch * (n + 1) * steps / wall,
-                            kernels_per_physics_step=None if kernels is None else kernels / steps,
-                        )
-                        rows.append(row)
-                        print(json.dumps(row), flush=True)
+                        keys = jax.random.split(jax.random.PRNGKey(0), batch)
+                        cells = {"rollout": rollout}
+                        for planner_name in args.planners:
+                            planner = make_planner(planner_name, task_name, num_samples=n)
+                            states = jax.vmap(
+                                lambda k, s, p, pl=planner, t=task, b=backend: pl.init(
+                                    t, None, k, s0=s, params=p, backend=b
+                                )
+                            )(keys, s0, params)
+                            step = jax.jit(jax.vmap(planner.step))
+                            cells[f"{planner_name}_iteration"] = lambda st=step, ss=states: st(ss)
+                        for what, fn in cells.items():
+                            jax.block_until_ready(fn())  # compile
+                            wall = float(np.median(call_times(fn, args.repeats)))
+                            kernels = kernels_per_call(fn) if args.profile else None
+                            row = dict(
+                                task=task_name,
+                                backend=name,
+                                what=what,
+                                samples=n,
+                                batch=batch,
+                                unroll=unroll,
+                                xla_flags=flags,
+                                ms=1e3 * wall,
+                                ms_per_physics_step=1e3 * wall / steps,
+                                sim_steps_per_s=batch * (n + 1) * steps / wall,
+                                kernels_per_physics_step=None
+                                if kernels is None
+                                else kernels / steps,
+                                cost_median=float(np.nanmedian(costs)),
+                                max_rel_cost_diff_vs_first_backend=diff,
+                            )
+                            rows.append(row)
+                            print(json.dumps(row), flush=True)
     return rows
 
 
-def main() -> None:
+def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--tasks", nargs="+", default=["crane"])
+    parser.add_argument("--backends", nargs="+", default=["mjx"], choices=("mjx", "warp", "c"))
+    parser.add_argument("--planners", nargs="+", default=["mppi"])
     parser.add_argument("--samples", nargs="+", type=int, default=[128])
     parser.add_argument("--batch", nargs="+", type=int, default=[1])
     parser.add_argument("--unroll", nargs="+", type=int, default=[1])
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--profile", action="store_true", help="count kernels from a trace")
     parser.add_argument(
-        "--xla-flags", nargs="+", default=None, help="XLA flag sets, one child process each"
+        "--xla-flags",
+        action="append",
+        default=None,
+        metavar="SET",
+        help="an XLA flag set, as --xla-flags=SET (repeat for more; one child process each)",
     )
     parser.add_argument("--json", default=None)
     parser.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args()
 
+    failed = 0
     if args.child or args.xla_flags is None:
         rows = measure(args, os.environ.get("XLA_FLAGS", ""))
     else:
         rows = []
         child_argv = ["--child", "--repeats", str(args.repeats)]
-        for option in ("tasks", "samples", "batch", "unroll"):
+        for option in ("tasks", "backends", "planners", "samples", "batch", "unroll"):
             child_argv += [f"--{option}", *map(str, getattr(args, option))]
         if args.profile:
             child_argv.append("--profile")
@@ -165,6 +184,7 @@ def main() -> None:
                     rows.append(json.loads(line))
                     print(line, flush=True)
             if out.returncode:
+                failed += 1
                 print(f"flags {flags!r}: child failed: {out.stderr.strip()[-800:]}", flush=True)
     if args.json:
         from common import host_metadata
@@ -172,7 +192,8 @@ def main() -> None:
         from sbnc.io import write_json
 
         write_json(args.json, dict(host_metadata(), command="bench_latency", rows=rows))
+    return 1 if failed else 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

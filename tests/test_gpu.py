@@ -1,0 +1,44 @@
+"""GPU-only checks (skipped on a CPU-only JAX): the Warp backend and the trimmed crane."""
+
+from __future__ import annotations
+
+import jax
+import numpy as np
+import pytest
+
+from sbnc.backends import MJXBackend, get_backend
+from sbnc.backends.select import rollout_costs_fn
+from sbnc.tasks import get_task
+
+pytestmark = pytest.mark.skipif(jax.default_backend() == "cpu", reason="needs a GPU")
+
+
+def _costs(backend, task, states=2, sequences=16):
+    return np.asarray(jax.block_until_ready(rollout_costs_fn(task, backend, states, sequences)()))
+
+
+def test_warp_runs_twice_and_is_reported_against_mjx():
+    from mujoco.mjx import warp as mjx_warp
+
+    if not mjx_warp.WARP_INSTALLED:
+        pytest.skip("warp-lang is not installed")
+    task = get_task("crane")
+    warp = get_backend("warp")
+    # Two separate jits of the cached Warp model: a model built inside the first trace
+    # would leak its tracers into the second.
+    first = _costs(warp, task)
+    second = _costs(warp, task, states=3, sequences=8)
+    assert np.isfinite(first).all() and np.isfinite(second).all()
+    mjx = _costs(MJXBackend(), task)
+    c = _costs(get_backend("c"), task)
+    rel = lambda a, b: float(np.median(np.abs(a - b) / np.abs(b)))  # noqa: E731
+    print(f"warp vs mjx median rel cost diff {rel(first, mjx):.3g}, vs c {rel(first, c):.3g}")
+
+
+def test_trimmed_crane_matches_plain_on_gpu():
+    from test_model_flags import _Unflagged
+
+    task = get_task("crane")
+    flagged = _costs(MJXBackend(), task, 4, 64)
+    plain = _costs(MJXBackend(), _Unflagged(task), 4, 64)
+    np.testing.assert_allclose(flagged, plain, rtol=1e-5, atol=0)
