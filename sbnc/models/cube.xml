@@ -12,9 +12,16 @@
 
   Contacts: only the cube is in collision layer 1 (contype 1). Hand geoms have contype 0 and
   conaffinity 1, so they touch the cube but never each other, and no hand-hand pair is ever
-  tested. Per finger there are three capsules (knuckle block, middle link, distal link with its
-  pad); the thumb has two; one box for the palm catches a dropped cube. Geoms of class "visual"
+  tested. Each link's contact shape is a row of three spheres spanning the capsule it stands
+  for (both end caps and the midpoint; knuckle block, middle link, distal link with its pad; the
+  thumb has two links); one box for the palm catches a dropped cube. Geoms of class "visual"
   (group 2) carry the link masses and take part in no contact.
+
+  Why spheres, not capsules: MJX's capsule-box test drops a contact that MuJoCo's C engine finds
+  when the capsule's axis lies just outside the cube's face next to an edge (a finger pad along
+  the cube's bottom edge, where the cube sits), so the two engines' rollouts parted after a few
+  steps. Sphere-box contacts agree between them, and against a cube face the end spheres touch
+  where the capsule's end caps did.
 
   The home keyframe seats the cube (centre near 0.107 0 0.087) on the distal links of the index,
   middle and ring fingers, curled back over the palm; the soft servos (kp 0.2) hold it only while
@@ -44,7 +51,7 @@
     </default>
     <!-- Contact shapes on the hand: massless, touch only the cube. -->
     <default class="collision">
-      <geom type="capsule" conaffinity="1" density="0" group="3" rgba="0.6 0.6 0.65 0.5"/>
+      <geom type="sphere" conaffinity="1" density="0" group="3" rgba="0.6 0.6 0.65 0.5"/>
       <default class="pad">
         <geom friction="0.8 0.02 0.0002" rgba="0.9 0.9 0.9 1"/>
       </default>
@@ -106,15 +113,21 @@
           <body name="if_px" pos="-0.0122 0.0381 0.0145" quat="0.5 -0.5 -0.5 0.5">
             <joint name="if_rot" class="rot"/>
             <geom class="visual" size="0.015 0.012 0.01" pos="0.0075 0 -0.011" mass="0.032"/>
-            <geom name="if_px" class="collision" size="0.012" fromto="-0.008 0 -0.011 0.019 0 -0.011"/>
+            <geom name="if_px0" class="collision" size="0.012" pos="-0.008 0 -0.011"/>
+            <geom name="if_px1" class="collision" size="0.012" pos="0.0055 0 -0.011"/>
+            <geom name="if_px2" class="collision" size="0.012" pos="0.019 0 -0.011"/>
             <body name="if_md" pos="0.015 0.0143 -0.013" quat="0.5 0.5 -0.5 0.5">
               <joint name="if_pip" class="pip"/>
               <geom class="visual" size="0.011 0.02 0.012" pos="0.003 -0.022 0.015" mass="0.037"/>
-              <geom name="if_md" class="collision" size="0.011" fromto="0 -0.006 0.015 0 -0.034 0.015"/>
+              <geom name="if_md0" class="collision" size="0.011" pos="0 -0.006 0.015"/>
+              <geom name="if_md1" class="collision" size="0.011" pos="0 -0.02 0.015"/>
+              <geom name="if_md2" class="collision" size="0.011" pos="0 -0.034 0.015"/>
               <body name="if_ds" pos="0 -0.0361 0.0002">
                 <joint name="if_dip" class="dip"/>
                 <geom class="visual" size="0.01 0.014 0.011" pos="0 -0.016 0.015" mass="0.016"/>
-                <geom name="if_tip" class="pad" size="0.011" fromto="0 -0.006 0.015 0 -0.039 0.015"/>
+                <geom name="if_tip0" class="pad" size="0.011" pos="0 -0.006 0.015"/>
+                <geom name="if_tip1" class="pad" size="0.011" pos="0 -0.0225 0.015"/>
+                <geom name="if_tip2" class="pad" size="0.011" pos="0 -0.039 0.015"/>
                 <site name="if_tip" pos="0 -0.05 0.015" size="0.003"/>
               </body>
             </body>
@@ -128,15 +141,21 @@
           <body name="mf_px" pos="-0.0122 0.0381 0.0145" quat="0.5 -0.5 -0.5 0.5">
             <joint name="mf_rot" class="rot"/>
             <geom class="visual" size="0.015 0.012 0.01" pos="0.0075 0 -0.011" mass="0.032"/>
-            <geom name="mf_px" class="collision" size="0.012" fromto="-0.008 0 -0.011 0.019 0 -0.011"/>
+            <geom name="mf_px0" class="collision" size="0.012" pos="-0.008 0 -0.011"/>
+            <geom name="mf_px1" class="collision" size="0.012" pos="0.0055 0 -0.011"/>
+            <geom name="mf_px2" class="collision" size="0.012" pos="0.019 0 -0.011"/>
             <body name="mf_md" pos="0.015 0.0143 -0.013" quat="0.5 0.5 -0.5 0.5">
               <joint name="mf_pip" class="pip"/>
               <geom class="visual" size="0.011 0.02 0.012" pos="0.003 -0.022 0.015" mass="0.037"/>
-              <geom name="mf_md" class="collision" size="0.011" fromto="0 -0.006 0.015 0 -0.034 0.015"/>
+              <geom name="mf_md0" class="collision" size="0.011" pos="0 -0.006 0.015"/>
+              <geom name="mf_md1" class="collision" size="0.011" pos="0 -0.02 0.015"/>
+              <geom name="mf_md2" class="collision" size="0.011" pos="0 -0.034 0.015"/>
               <body name="mf_ds" pos="0 -0.0361 0.0002">
                 <joint name="mf_dip" class="dip"/>
                 <geom class="visual" size="0.01 0.014 0.011" pos="0 -0.016 0.015" mass="0.016"/>
-                <geom name="mf_tip" class="pad" size="0.011" fromto="0 -0.006 0.015 0 -0.039 0.015"/>
+                <geom name="mf_tip0" class="pad" size="0.011" pos="0 -0.006 0.015"/>
+                <geom name="mf_tip1" class="pad" size="0.011" pos="0 -0.0225 0.015"/>
+                <geom name="mf_tip2" class="pad" size="0.011" pos="0 -0.039 0.015"/>
                 <site name="mf_tip" pos="0 -0.05 0.015" size="0.003"/>
               </body>
             </body>
@@ -150,15 +169,21 @@
           <body name="rf_px" pos="-0.0122 0.0381 0.0145" quat="0.5 -0.5 -0.5 0.5">
             <joint name="rf_rot" class="rot"/>
             <geom class="visual" size="0.015 0.012 0.01" pos="0.0075 0 -0.011" mass="0.032"/>
-            <geom name="rf_px" class="collision" size="0.012" fromto="-0.008 0 -0.011 0.019 0 -0.011"/>
+            <geom name="rf_px0" class="collision" size="0.012" pos="-0.008 0 -0.011"/>
+            <geom name="rf_px1" class="collision" size="0.012" pos="0.0055 0 -0.011"/>
+            <geom name="rf_px2" class="collision" size="0.012" pos="0.019 0 -0.011"/>
             <body name="rf_md" pos="0.015 0.0143 -0.013" quat="0.5 0.5 -0.5 0.5">
               <joint name="rf_pip" class="pip"/>
               <geom class="visual" size="0.011 0.02 0.012" pos="0.003 -0.022 0.015" mass="0.037"/>
-              <geom name="rf_md" class="collision" size="0.011" fromto="0 -0.006 0.015 0 -0.034 0.015"/>
+              <geom name="rf_md0" class="collision" size="0.011" pos="0 -0.006 0.015"/>
+              <geom name="rf_md1" class="collision" size="0.011" pos="0 -0.02 0.015"/>
+              <geom name="rf_md2" class="collision" size="0.011" pos="0 -0.034 0.015"/>
               <body name="rf_ds" pos="0 -0.0361 0.0002">
                 <joint name="rf_dip" class="dip"/>
                 <geom class="visual" size="0.01 0.014 0.011" pos="0 -0.016 0.015" mass="0.016"/>
-                <geom name="rf_tip" class="pad" size="0.011" fromto="0 -0.006 0.015 0 -0.039 0.015"/>
+                <geom name="rf_tip0" class="pad" size="0.011" pos="0 -0.006 0.015"/>
+                <geom name="rf_tip1" class="pad" size="0.011" pos="0 -0.0225 0.015"/>
+                <geom name="rf_tip2" class="pad" size="0.011" pos="0 -0.039 0.015"/>
                 <site name="rf_tip" pos="0 -0.05 0.015" size="0.003"/>
               </body>
             </body>
@@ -175,11 +200,15 @@
             <body name="th_px" pos="0 0.0145 -0.017" quat="0.7071 -0.7071 0 0">
               <joint name="th_mcp" class="th_mcp"/>
               <geom class="visual" size="0.01 0.02 0.012" pos="0 0.015 -0.014" mass="0.038"/>
-              <geom name="th_px" class="collision" size="0.011" fromto="0 0.006 -0.014 0 0.036 -0.014"/>
+              <geom name="th_px0" class="collision" size="0.011" pos="0 0.006 -0.014"/>
+              <geom name="th_px1" class="collision" size="0.011" pos="0 0.021 -0.014"/>
+              <geom name="th_px2" class="collision" size="0.011" pos="0 0.036 -0.014"/>
               <body name="th_ds" pos="0 0.0466 0.0002" quat="0 0 0 1">
                 <joint name="th_ipl" class="th_ipl"/>
                 <geom class="visual" size="0.01 0.02 0.012" pos="0 -0.015 -0.015" mass="0.049"/>
-                <geom name="th_tip" class="pad" size="0.011" fromto="0 -0.006 -0.015 0 -0.049 -0.015"/>
+                <geom name="th_tip0" class="pad" size="0.011" pos="0 -0.006 -0.015"/>
+                <geom name="th_tip1" class="pad" size="0.011" pos="0 -0.0275 -0.015"/>
+                <geom name="th_tip2" class="pad" size="0.011" pos="0 -0.049 -0.015"/>
                 <site name="th_tip" pos="0 -0.06 -0.015" size="0.003"/>
               </body>
             </body>
