@@ -164,8 +164,9 @@ def test_hand_geoms_touch_only_the_cube(model: mujoco.MjModel) -> None:
     touching = [g for g in hand if can_collide(g, cube)]
     assert len(touching) >= 10  # every finger can touch the cube
     assert not any(can_collide(a, b) for a in hand for b in hand)
-    # few candidate pairs keep MJX's collision stage small
-    assert len(touching) <= 16
+    # Few candidate pairs keep MJX's collision stage small: three spheres per link shape
+    # (nine per finger, six on the thumb) and the palm's box.
+    assert len(touching) <= 34
 
 
 # Home keyframe ---------------------------------------------------------------
