@@ -8,8 +8,13 @@
 # "pack" bundles $OUT/res into one archive (the device returns at most 8 files).
 # table1-resume continues a Table I sweep from .gpu/table1-TASK/partial.json (carry .gpu);
 # table1-wide does the same for the equal-wall-clock sweeps (.gpu/table1-TASK-wide/).
+# kernels, calibrate, warp and mpc-auto measure the backends (auto's choice, Warp, MJX's
+# kernels per step); calibrate keeps its cache in $OUT/res/cache. Sizes of the latency
+# stages may be shrunk through LATENCY_SAMPLES, LATENCY_BATCH, WARP_SAMPLES,
+# CALIBRATE_SELFPLAY_STATES (default 1024) and MPC_REPEATS.
 set -uo pipefail
 export PYTHONUNBUFFERED=1 NCCL_NVLS_ENABLE=0
+CALIBRATE_SELFPLAY_STATES=${CALIBRATE_SELFPLAY_STATES:-1024}
 OUT=${OUT:-/tmp/out}
 mkdir -p "$OUT/res"
 if ! python3 -c "import mujoco" 2>/dev/null && [ ! -d /tmp/site/mujoco ]; then
@@ -56,8 +61,35 @@ for stage in "$@"; do
                      --thetas 0.075 0.3 1.2 --seeds 3 --variants ${ABLATION_VARIANTS:-paper fpu_max std_fpu_max} \
                      --json "$OUT/res/ablation_cube.json" ;;
     bench-latency) run capped BENCH_LATENCY python3 benchmarks/bench_latency.py --tasks crane \
-                     --samples 128 1024 --batch 1 64 --unroll 1 4 --profile \
-                     --xla-flags "" "--xla_gpu_enable_command_buffer=" --json "$OUT/res/bench_latency.json" ;;
+                     --planners mppi sbnc --samples ${LATENCY_SAMPLES:-128 1024} --batch ${LATENCY_BATCH:-1 64} \
+                     --unroll 1 4 --profile --xla-flags= --xla-flags=--xla_gpu_enable_command_buffer= \
+                     --json "$OUT/res/bench_latency.json" ;;
+    # Kernels per MJX step by stage (HLO) and per rollout step (trace), per option variant.
+    kernels) run capped KERNELS python3 benchmarks/mjx_kernels.py --task crane --batch 129 --profile \
+               --variants plain task spring --json "$OUT/res/mjx_kernels.json" ;;
+    # auto's choice for one crane plan (N = 128 SBNC) and a self-play batch, then a real plan.
+    calibrate) export SBNC_CACHE_DIR="$OUT/res/cache"
+               run capped CALIBRATE python3 -c "if 1:
+                 import json, sys
+                 from sbnc.backends import choose_backend
+                 from sbnc.io import write_json
+                 from sbnc.tasks import get_task
+                 task, rows = get_task('crane'), []
+                 for states, seqs in ((1, 129), ($CALIBRATE_SELFPLAY_STATES, 65)):
+                     c = choose_backend(task, states, seqs)
+                     rows.append(dict(states=states, sequences=seqs, backend=c.name, reason=c.reason, seconds=c.seconds))
+                     print(json.dumps(rows[-1]), flush=True)
+                 write_json(sys.argv[1], rows)" "$OUT/res/calibrate.json" \
+                 && run capped CALIBRATE python3 -m sbnc_cli plan --task crane --planner sbnc --samples 128 \
+                      --iterations 20 --json "$OUT/res/calibrate_plan.json" ;;
+    # Warp vs MJX vs the C engine: timing and cost agreement (rows carry the cost differences).
+    # The warp-lang wheel (150 MB) is not among .whl/: without it in the image, mjx and c only.
+    warp) engines="mjx c"; python3 -c "import warp" 2>/dev/null && engines="mjx warp c" || echo "no warp-lang here"
+          run capped WARP python3 benchmarks/bench_latency.py --tasks crane --backends $engines \
+            --planners sbnc mppi --samples ${WARP_SAMPLES:-128 1024} --batch 1 --repeats 5 \
+            --json "$OUT/res/warp.json" ;;
+    mpc-auto) run capped MPC_AUTO python3 benchmarks/bench_mpc.py --tasks crane --planner sbnc --backend auto \
+                --iterations 5 --repeats ${MPC_REPEATS:-5} --json "$OUT/res/mpc_auto.json" ;;
     table1-resume) table1_resumed "table1-$TABLE1_TASK" "$TABLE1_TASK" ${TABLE1_ARGS:-} ;;
     # Equal wall-clock: every planner gets WIDE_SAMPLES (9 x 128) sequences per call.
     table1-wide) for task in ${TABLE1_TASKS:-crane point_mass cube}; do
