@@ -8,6 +8,8 @@
 # "pack" bundles $OUT/res into one archive (the device returns at most 8 files).
 # table1-resume continues a Table I sweep from .gpu/table1-TASK/partial.json (carry .gpu);
 # table1-wide does the same for the equal-wall-clock sweeps (.gpu/table1-TASK-wide/).
+# warp-install unpacks warp-lang into /tmp/site from WARP_PARTS: its wheel (150 MB, less
+# warp/examples and the CPU-only warp/bin/warp-clang.so) as tar | xz, split to fit two calls.
 # kernels, calibrate, warp and mpc-auto measure the backends (auto's choice, Warp, MJX's
 # kernels per step); calibrate keeps its cache in $OUT/res/cache. Sizes of the latency
 # stages may be shrunk through LATENCY_SAMPLES, LATENCY_BATCH, WARP_SAMPLES,
@@ -41,8 +43,18 @@ for stage in "$@"; do
     info) nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv
           python3 -c "import jax, mujoco, torch; print(jax.__version__, jax.devices(), mujoco.__version__, torch.__version__)"
           git log -1 --format=%H 2>/dev/null || true ;;
-    table1-cube) run sbnc table1 --preset paper --task cube --out "$OUT/res/table1-cube" ;;
-    table1-crane) run sbnc table1 --preset paper --task crane --out "$OUT/res/table1-crane" ;;
+    # Table I on MJX; the sweep lives in /tmp/table1-TASK-mjx (kept while the machine stays
+    # warm), so a call cut off by LIMIT_TABLE1 resumes there in the next call.
+    table1-cube|table1-crane)
+      task=${stage#table1-}; dir=/tmp/table1-$task-mjx
+      run capped TABLE1 python3 -m sbnc_cli table1 --preset paper --task "$task" --backend mjx \
+        --out "$dir" --resume
+      mkdir -p "$OUT/res/table1-$task-mjx"; cp "$dir"/* "$OUT/res/table1-$task-mjx/" ;;
+    # MJX on this device against the C engine on the host: batch-shape invariance and costs.
+    engine-agreement) run capped ENGINE python3 benchmarks/engine_agreement.py --sequences 64 \
+                        --sigmas 0.1 0.3 1.0 --json "$OUT/res/engine_agreement_gpu.json" ;;
+    # Warp from two carried parts of its wheel's xz tarball (WARP_PARTS, in order).
+    warp-install) cat $WARP_PARTS | xz -d | tar -x -C /tmp/site && python3 -c "import warp; print('warp', warp.__version__)" ;;
     selfplay) run capped SELFPLAY python3 -m sbnc_cli selfplay --task crane --preset paper --out runs/paper --resume \
                 && cp runs/paper/checkpoints/best.pt "$OUT/res/crane_prior.pt"
               tar czf "$OUT/selfplay.tgz" -C runs paper ;;

@@ -17,7 +17,12 @@ def _costs(backend, task, states=2, sequences=16):
     return np.asarray(jax.block_until_ready(rollout_costs_fn(task, backend, states, sequences)()))
 
 
-def test_warp_runs_twice_and_is_reported_against_mjx():
+@pytest.mark.xfail(
+    reason="on an H100 (MuJoCo 3.17, warp-lang 1.20.1) Warp's crane costs were off MJX's and "
+    "the C engine's by a median of 100% (docs/results.md); the rollout's Warp path is unsolved",
+    strict=True,
+)
+def test_warp_runs_twice_and_agrees_with_mjx():
     from mujoco.mjx import warp as mjx_warp
 
     if not mjx_warp.WARP_INSTALLED:
@@ -33,6 +38,9 @@ def test_warp_runs_twice_and_is_reported_against_mjx():
     c = _costs(get_backend("c"), task)
     rel = lambda a, b: float(np.median(np.abs(a - b) / np.abs(b)))  # noqa: E731
     print(f"warp vs mjx median rel cost diff {rel(first, mjx):.3g}, vs c {rel(first, c):.3g}")
+    # MJX and C differ on the crane by about 1% (implicitfast across its two trees); Warp
+    # should be as close to MJX as that.
+    assert rel(first, mjx) < 0.1
 
 
 def test_trimmed_crane_matches_plain_on_gpu():
