@@ -40,7 +40,7 @@ def add_selfplay_parser(sub: argparse._SubParsersAction) -> None:
         seed,
         torch_device,
     )
-    from sbnc.backends import BACKEND_NAMES
+    from sbnc.backends import BACKEND_HELP, BACKEND_NAMES
     from sbnc.planners import PLANNER_NAMES
     from sbnc.tasks import TASK_NAMES
 
@@ -121,7 +121,7 @@ def add_selfplay_parser(sub: argparse._SubParsersAction) -> None:
         "--backend",
         default=None,
         choices=BACKEND_NAMES,
-        help="rollout backend (the planners' default if omitted)",
+        help=BACKEND_HELP,
     )
     p.add_argument(
         "--ddp",

@@ -15,7 +15,7 @@ from sbnc.argtypes import (
     positive_int,
     seed,
 )
-from sbnc.backends import BACKEND_NAMES
+from sbnc.backends import BACKEND_HELP, BACKEND_NAMES
 from sbnc.io import write_json
 from sbnc.planners import PLANNER_NAMES
 from sbnc.provenance import device_description
@@ -55,8 +55,7 @@ def add_plan_parser(sub: argparse._SubParsersAction) -> None:
         "--backend",
         choices=BACKEND_NAMES,
         default=None,
-        help="rollout engine (default auto: on an accelerator the faster of MJX and the C "
-        "engine for this run, measured once per machine; the C engine on a CPU)",
+        help=BACKEND_HELP,
     )
     p.add_argument(
         "--prior",

@@ -299,7 +299,7 @@ def write_outputs(
 def add_sim2real_parser(sub: argparse._SubParsersAction) -> None:
     """Register ``sbnc sim2real``."""
     from sbnc.argtypes import SEED_HELP, non_negative_int, nonempty_path, positive_int, seed
-    from sbnc.backends import BACKEND_NAMES
+    from sbnc.backends import BACKEND_HELP, BACKEND_NAMES
 
     p = sub.add_parser(
         "sim2real",
@@ -346,7 +346,7 @@ def add_sim2real_parser(sub: argparse._SubParsersAction) -> None:
         default=None,
         help=f"seed of f_real, the held-out states and the planners' keys, {SEED_HELP}",
     )
-    p.add_argument("--backend", choices=BACKEND_NAMES, default=None)
+    p.add_argument("--backend", choices=BACKEND_NAMES, default=None, help=BACKEND_HELP)
     p.add_argument(
         "--out",
         type=nonempty_path,

@@ -27,6 +27,11 @@ from sbnc.backends.select import Choice, choose_backend, resolved_auto, resolvin
 from sbnc.diagnostics import count_divergences, divergence_counts
 
 BACKEND_NAMES: tuple[str, ...] = ("auto", "mjx", "c", "warp")
+BACKEND_HELP = (
+    "rollout engine (default auto: on an accelerator the faster of MJX and the C engine for "
+    "this run, measured once per machine and said on stderr; the C engine on a CPU)"
+)
+"""The ``--backend`` help every command shows."""
 
 
 def get_backend(name: str = "auto") -> Backend:
@@ -61,6 +66,7 @@ def default_backend() -> Backend:
 
 
 __all__ = [
+    "BACKEND_HELP",
     "BACKEND_NAMES",
     "Backend",
     "CBackend",

@@ -281,7 +281,7 @@ def write_outputs(
 def add_table1_parser(sub: argparse._SubParsersAction) -> None:
     """Register ``sbnc table1``."""
     from sbnc.argtypes import nonempty_path, positive_float32, positive_int
-    from sbnc.backends import BACKEND_NAMES
+    from sbnc.backends import BACKEND_HELP, BACKEND_NAMES
     from sbnc.planners import PLANNER_NAMES
     from sbnc.tasks import TASK_NAMES
 
@@ -310,7 +310,7 @@ def add_table1_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--iterations", type=positive_int, default=None, help="SBPC iterations")
     p.add_argument("--samples", type=positive_int, default=None, help="samples N")
     p.add_argument("--planners", nargs="+", choices=PLANNER_NAMES, default=None)
-    p.add_argument("--backend", choices=BACKEND_NAMES, default=None)
+    p.add_argument("--backend", choices=BACKEND_NAMES, default=None, help=BACKEND_HELP)
     p.add_argument(
         "--out",
         type=nonempty_path,
