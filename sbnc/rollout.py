@@ -26,7 +26,9 @@ def plan_costs(
 
     The C engine rolls every sequence out independently, so one threaded call of the
     whole batch gives each plan's batch-of-one trajectory bit for bit; any other backend
-    rolls the plans out one after another (``lax.map``), each in a batch of one.
+    rolls the plans out one after another (``lax.map``), each in a batch of one. The cost
+    can still differ from the search's score of the same trajectory by float32 rounding:
+    XLA orders the horizon sum by the shape of the batch around it.
 
     Args:
         task: the task.

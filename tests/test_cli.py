@@ -69,10 +69,11 @@ def test_plan_writes_json_and_plot(tmp_path, capsys):
         assert key in data
     assert data["task"] == "pendulum" and data["iterations"] == 5
     assert len(data["cost_history"]) == 5
-    # The C engine (auto on this CPU) re-simulates the returned plan to its search cost.
+    # The C engine (auto on this CPU) re-simulates the returned plan to its search cost,
+    # up to float32 rounding of the horizon sum.
     assert data["backend"] == "c"
-    assert data["final_cost"] == data["search_cost"] == data["cost_history"][-1]
-    assert data["final_cost"] == min(data["cost_history"])
+    assert data["final_cost"] == pytest.approx(data["search_cost"], rel=1e-6)
+    assert data["search_cost"] == data["cost_history"][-1] == min(data["cost_history"])
     assert "re-simulated" in capsys.readouterr().out
     assert data["dynamics_evaluations"] == 5 * 9 * 50
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -36,7 +36,9 @@ CASES = [
 
 @pytest.mark.parametrize(("task_name", "planner_name"), CASES)
 def test_reported_cost_is_the_re_simulated_search_cost_on_the_c_engine(task_name, planner_name):
-    """C rollouts are independent of their batch, so the two costs agree bit for bit."""
+    """C rollouts are independent of their batch: the reported cost is the plan's own
+    rollout bit for bit, and the search's score of it up to the rounding of the horizon sum,
+    which XLA orders by the batch's shape."""
     from sbnc.tasks import get_task
 
     task = get_task(task_name)
@@ -45,9 +47,9 @@ def test_reported_cost_is_the_re_simulated_search_cost_on_the_c_engine(task_name
     result = planner.plan(task, s0, key=jax.random.PRNGKey(1), iterations=3, backend=CBackend())
     cost, search = np.asarray(result.cost), np.asarray(result.search_cost)
     assert np.isfinite(cost).all()
-    np.testing.assert_array_equal(cost, search)
-    np.testing.assert_array_equal(cost, np.asarray(result.cost_history)[:, -1])
     np.testing.assert_array_equal(cost, _alone(task, CBackend(), s0, result.best_x))
+    np.testing.assert_allclose(cost, search, rtol=1e-6, atol=0)
+    np.testing.assert_array_equal(search, np.asarray(result.cost_history)[:, -1])
 
 
 def test_mjx_reported_cost_is_the_plan_rolled_out_alone(pendulum):

@@ -6,6 +6,7 @@ import csv
 import itertools
 import json
 
+import numpy as np
 import pytest
 
 from sbnc.experiments.table1 import PLANNER_COLUMNS
@@ -65,10 +66,10 @@ def test_table1_quick_path_writes_every_file(tmp_path):
             assert abs(float(row[col]) - mean) < 1e-4 * max(1.0, abs(mean))
         assert abs(float(rows[3][col]) - sum(means) / 3) < 1e-4 * max(1.0, abs(means[0]))
         # Histories are the search's best-so-far curves; they end at its final cost, which
-        # on the C engine is the re-simulated one exactly.
+        # on the C engine is the re-simulated one up to float32 rounding of the sum.
         searched = results["search_final"][planner]
-        assert searched == finals, planner
-        assert all(float(r[f"{col}_gap"]) == 0.0 for r in rows), planner
+        np.testing.assert_allclose(finals, searched, rtol=1e-6, atol=0, err_msg=planner)
+        assert all(float(r[f"{col}_gap"]) < 1e-6 for r in rows), planner
         for hist, final in zip(results["history"][planner], searched, strict=True):
             for h, f in zip(hist, final, strict=True):
                 assert len(h) == 6 and h[-1] == f
