@@ -22,7 +22,6 @@ Usage: ``python benchmarks/engine_agreement.py [--tasks cube crane] [--sequences
 from __future__ import annotations
 
 import argparse
-import json
 import pathlib
 import sys
 import time
@@ -34,6 +33,7 @@ import numpy as np
 from common import host_metadata
 
 from sbnc.backends import CBackend, MJXBackend
+from sbnc.io import write_json
 from sbnc.tasks import SimState, Task, get_task
 
 TASKS = ("cube", "crane", "pendulum", "point_mass")
@@ -170,14 +170,16 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     if not 1 <= args.sequences < PAD_TO:
         parser.error(f"--sequences must be in [1, {PAD_TO - 1}]")
-    results = {name: measure(name, args.sigmas, args.sequences, args.seed) for name in args.tasks}
     meta = host_metadata(
         sequences=args.sequences, sigmas=args.sigmas, seed=args.seed, pad_to=PAD_TO
     )
     path = args.json or pathlib.Path(f"docs/bench/engine_agreement_{meta['platform']}.json")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(dict(meta=meta, tasks=results), indent=2) + "\n")
-    log(f"wrote {path}")
+    results: dict[str, Any] = {}
+    for name in args.tasks:
+        results[name] = measure(name, args.sigmas, args.sequences, args.seed)
+        # Written after every task, so a run stopped by a time limit keeps what finished.
+        write_json(path, dict(meta=meta, tasks=results))
+        log(f"wrote {path} ({len(results)} of {len(args.tasks)} tasks)")
 
 
 if __name__ == "__main__":
