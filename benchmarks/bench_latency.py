@@ -28,6 +28,7 @@ import os
 import subprocess
 import sys
 import tempfile
+from collections.abc import Iterator
 from typing import Any
 
 import numpy as np
@@ -60,7 +61,7 @@ def kernels_per_call(fn: Any) -> int | None:
     return sum(1 for e in events if e.get("ph") == "X" and e.get("pid") in gpu_pids)
 
 
-def measure(args: argparse.Namespace, flags: str) -> list[dict[str, Any]]:
+def measure(args: argparse.Namespace, flags: str) -> Iterator[dict[str, Any]]:
     """Time every (task, backend, unroll, N, B, planner) cell here (XLA flags already set).
 
     The rollout cell costs seeded random plans, so each row also carries the median cost
@@ -78,7 +79,6 @@ def measure(args: argparse.Namespace, flags: str) -> list[dict[str, Any]]:
 
     if "warp" in args.backends:
         require_warp()
-    rows = []
     reference: dict[tuple, np.ndarray] = {}
     for task_name in args.tasks:
         task = get_task(task_name)
@@ -136,9 +136,7 @@ def measure(args: argparse.Namespace, flags: str) -> list[dict[str, Any]]:
                                 cost_median=float(np.nanmedian(costs)),
                                 max_rel_cost_diff_vs_first_backend=diff,
                             )
-                            rows.append(row)
-                            print(json.dumps(row), flush=True)
-    return rows
+                            yield row
 
 
 def main() -> int:
@@ -162,36 +160,51 @@ def main() -> int:
     parser.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args()
 
+    rows: list[dict[str, Any]] = []
+
+    def record(row: dict[str, Any]) -> None:
+        # Rows are printed and the JSON rewritten as each cell finishes, so a run cut off by
+        # a time limit keeps every cell it measured.
+        rows.append(row)
+        print(json.dumps(row), flush=True)
+        if args.json and not args.child:
+            from common import host_metadata
+
+            from sbnc.io import write_json
+
+            write_json(args.json, dict(host_metadata(), command="bench_latency", rows=rows))
+
     failed = 0
     if args.child or args.xla_flags is None:
-        rows = measure(args, os.environ.get("XLA_FLAGS", ""))
-    else:
-        rows = []
-        child_argv = ["--child", "--repeats", str(args.repeats)]
-        for option in ("tasks", "backends", "planners", "samples", "batch", "unroll"):
-            child_argv += [f"--{option}", *map(str, getattr(args, option))]
-        if args.profile:
-            child_argv.append("--profile")
-        for flags in args.xla_flags:
-            out = subprocess.run(
+        for row in measure(args, os.environ.get("XLA_FLAGS", "")):
+            record(row)
+        return 0
+    child_argv = ["--child", "--repeats", str(args.repeats)]
+    for option in ("tasks", "backends", "planners", "samples", "batch", "unroll"):
+        child_argv += [f"--{option}", *map(str, getattr(args, option))]
+    if args.profile:
+        child_argv.append("--profile")
+    for flags in args.xla_flags:
+        # The child's stderr goes to a file: a pipe left unread could fill and stall it.
+        with (
+            tempfile.TemporaryFile("w+") as err,
+            subprocess.Popen(
                 [sys.executable, __file__, *child_argv],
                 env={**os.environ, "XLA_FLAGS": flags},
-                capture_output=True,
+                stdout=subprocess.PIPE,
+                stderr=err,
                 text=True,
-            )
-            for line in out.stdout.splitlines():
+            ) as child,
+        ):
+            for line in child.stdout:
                 if line.startswith("{"):
-                    rows.append(json.loads(line))
-                    print(line, flush=True)
-            if out.returncode:
-                failed += 1
-                print(f"flags {flags!r}: child failed: {out.stderr.strip()[-800:]}", flush=True)
-    if args.json:
-        from common import host_metadata
-
-        from sbnc.io import write_json
-
-        write_json(args.json, dict(host_metadata(), command="bench_latency", rows=rows))
+                    record(json.loads(line))
+            child.wait()
+            err.seek(0)
+            stderr = err.read()
+        if child.returncode:
+            failed += 1
+            print(f"flags {flags!r}: child failed: {stderr.strip()[-800:]}", flush=True)
     return 1 if failed else 0
 
 

@@ -10,7 +10,7 @@
 # table1-wide does the same for the equal-wall-clock sweeps (.gpu/table1-TASK-wide/).
 # warp-install unpacks warp-lang into /tmp/site from WARP_PARTS: its wheel (150 MB, less
 # warp/examples and the CPU-only warp/bin/warp-clang.so) as tar | xz, split to fit two calls.
-# kernels, calibrate, warp and mpc-auto measure the backends (auto's choice, Warp, MJX's
+# kernels, calibrate, warp, warp-agreement and mpc-auto measure the backends (auto's choice, Warp, MJX's
 # kernels per step); calibrate keeps its cache in $OUT/res/cache. Sizes of the latency
 # stages may be shrunk through LATENCY_SAMPLES, LATENCY_BATCH, WARP_SAMPLES,
 # CALIBRATE_SELFPLAY_STATES (default 1024) and MPC_REPEATS.
@@ -25,7 +25,7 @@ if ! python3 -c "import mujoco" 2>/dev/null && [ ! -d /tmp/site/mujoco ]; then
 fi
 export PYTHONPATH=/tmp/site:$PWD
 # Bash's own clock: /usr/bin/time cannot run the shell function below.
-run() { echo "== $(date +%T) $*"; local t0=$SECONDS; "$@" 2>&1 | grep -v "it/s\]"; local rc=${PIPESTATUS[0]}; echo "   [$((SECONDS - t0)) s, exit $rc]"; return "$rc"; }
+run() { echo "== $(date +%T) $*"; local t0=$SECONDS; "$@" 2>&1 | grep --line-buffered -v "it/s\]"; local rc=${PIPESTATUS[0]}; echo "   [$((SECONDS - t0)) s, exit $rc]"; return "$rc"; }
 sbnc() { python3 -m sbnc_cli "$@"; }
 # capped NAME CMD...: CMD (a program, not a shell function) under LIMIT_NAME seconds.
 capped() { local var="LIMIT_$1"; shift; timeout -k 10 "${!var:-100000}" "$@"; }
@@ -100,6 +100,9 @@ for stage in "$@"; do
           run capped WARP python3 benchmarks/bench_latency.py --tasks crane --backends $engines \
             --planners sbnc mppi --samples ${WARP_SAMPLES:-128 1024} --batch 1 --repeats 5 \
             --json "$OUT/res/warp.json" ;;
+    # Where Warp's rollout leaves MJX's: per-step state and sensor differences, by variant.
+    warp-agreement) run capped WARP_AGREEMENT python3 benchmarks/warp_agreement.py --task crane \
+                      --sequences 8 --json "$OUT/res/warp_agreement.json" ;;
     mpc-auto) run capped MPC_AUTO python3 benchmarks/bench_mpc.py --tasks crane --planner sbnc --backend auto \
                 --iterations 5 --repeats ${MPC_REPEATS:-5} --json "$OUT/res/mpc_auto.json" ;;
     table1-resume) table1_resumed "table1-$TABLE1_TASK" "$TABLE1_TASK" ${TABLE1_ARGS:-} ;;

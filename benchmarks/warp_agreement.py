@@ -1,0 +1,107 @@
+"""Where does a Warp rollout leave MJX's? Per-step state and sensor differences (GPU only).
+
+The same seeded control sequences of one task are rolled out on MJX's JAX implementation and
+on MuJoCo Warp, through ``MJXBackend.rollout``, in variants that separate the suspects:
+
+- ``plain``: the task's model as is (``params={}``), one batch of sequences;
+- ``params``: the task's nominal parameters written back into the model (``model.replace``),
+  as every planner does;
+- ``alone``: each sequence rolled out in a batch of one, against its row in the batch.
+
+For each variant it reports, per physics step, the largest absolute difference of ``qpos``,
+``qvel`` and ``sensordata`` from MJX's (the first step where each exceeds 1e-3, and the
+values at steps 1, 10 and the last), and the relative difference of the trajectory costs.
+
+Usage (on the GPU, with warp-lang installed):
+    python benchmarks/warp_agreement.py --task crane --sequences 8 --json warp_agreement.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from common import host_metadata
+from engine_agreement import random_controls, rel_diff
+
+from sbnc.backends import MJXBackend, require_warp
+from sbnc.io import write_json
+from sbnc.tasks import get_task
+
+FIELDS = ("qpos", "qvel", "sensordata")
+THRESHOLD = 1e-3
+
+
+def departure(ref: Any, other: Any) -> dict[str, Any]:
+    """Per field: first step whose largest |difference| exceeds THRESHOLD, and a few values."""
+    out: dict[str, Any] = {}
+    for field in FIELDS:
+        a, b = np.asarray(getattr(ref, field)), np.asarray(getattr(other, field))
+        per_step = np.abs(a - b).reshape(a.shape[0], a.shape[1], -1).max(axis=(0, 2))
+        over = np.flatnonzero(per_step > THRESHOLD)
+        out[field] = dict(
+            first_step_over=int(over[0]) if over.size else None,
+            at_step_1=float(per_step[0]),
+            at_step_10=float(per_step[min(9, per_step.size - 1)]),
+            at_last=float(per_step[-1]),
+            ref_scale=float(np.abs(a).max()),
+        )
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--task", default="crane")
+    parser.add_argument("--sequences", type=int, default=8)
+    parser.add_argument("--sigma", type=float, default=0.3)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--json", default=None)
+    args = parser.parse_args(argv)
+    require_warp()
+
+    task = get_task(args.task)
+    controls = random_controls(task, jax.random.PRNGKey(args.seed), args.sigma, args.sequences)
+    s0 = task.initial_state()
+    engines = {"mjx": MJXBackend(), "warp": MJXBackend(name="warp", impl="warp")}
+    variants = {"plain": {}, "params": task.nominal_params()}
+    rows: list[dict[str, Any]] = []
+
+    def record(row: dict[str, Any]) -> None:
+        rows.append(row)
+        print(row, flush=True)
+        if args.json:
+            write_json(args.json, dict(host_metadata(), command="warp_agreement", rows=rows))
+
+    def roll(engine: str, params: dict, ctrl: jax.Array) -> Any:
+        fn = jax.jit(lambda p, u: engines[engine].rollout(task, p, s0, u))
+        return jax.block_until_ready(fn(params, ctrl))
+
+    def cost(traj: Any) -> np.ndarray:
+        return np.asarray(jax.vmap(task.trajectory_cost)(traj))
+
+    for variant, params in variants.items():
+        ref, warp = (roll(e, params, controls) for e in engines)
+        record(
+            dict(
+                variant=variant,
+                departure=departure(ref, warp),
+                cost_mjx=cost(ref).tolist(),
+                cost_warp=cost(warp).tolist(),
+                cost_rel_diff=rel_diff(cost(warp), cost(ref)).tolist(),
+            )
+        )
+    batched = roll("warp", {}, controls)
+    alone = jax.tree.map(
+        lambda *xs: jnp.concatenate(xs),
+        *(roll("warp", {}, controls[i : i + 1]) for i in range(args.sequences)),
+    )
+    record(dict(variant="alone", departure=departure(batched, alone)))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
