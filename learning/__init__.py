@@ -26,6 +26,7 @@ _EXPORTS: dict[str, str] = {
     "read_checkpoint": "learning.checkpoint",
     "Dataset": "learning.dataset",
     "load_dataset": "learning.dataset",
+    "save_dataset": "learning.dataset",
     "plan_states": "learning.dataset",
     "fit": "learning.train",
     "PRESETS": "learning.config",

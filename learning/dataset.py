@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import io
 import json
+import zipfile
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -22,6 +23,7 @@ import numpy as np
 from learning.prior import Prior, warm_start
 from sbnc.backends import Backend
 from sbnc.io import write_atomic
+from sbnc.outputs import one_line
 from sbnc.planners import Planner
 from sbnc.progress import bar
 from sbnc.tasks import SimState, Task
@@ -137,33 +139,86 @@ def validation_mask(num: int, fraction: float, key: jax.Array) -> np.ndarray:
     return mask
 
 
-def save_dataset(path: str | Path, dataset: Dataset, meta: dict[str, Any]) -> None:
-    """Write a dataset and its provenance atomically as ``.npz``.
+def check_dataset(dataset: Dataset, where: str, task: Task | None = None) -> None:
+    """Raise a one-line ``ValueError`` unless ``dataset`` is fit to train on.
+
+    Its arrays must agree on the number of samples, hold finite states and plans (a NaN
+    plan would silently poison the regression), a boolean split with samples on both
+    sides, and, given ``task``, the task's state and plan shapes.
 
     Args:
-        path: the target file.
+        dataset: the samples.
+        where: what to name in the message (the file, or the iteration that planned it).
+        task: the task the samples must belong to; None skips the shape check.
+    """
+    n = len(dataset.states)
+    shapes = {name: np.shape(getattr(dataset, name)) for name in Dataset._fields}
+    bad = [name for name, shape in shapes.items() if not shape or shape[0] != n]
+    if bad or dataset.states.ndim != 2 or dataset.plans.ndim != 3:
+        raise ValueError(f"{where}: inconsistent dataset arrays {shapes}")
+    if task is not None:
+        want = {"states": (task.state_dim,), "plans": (task.num_knots, task.nu)}
+        for name, tail in want.items():
+            if shapes[name][1:] != tail:
+                raise ValueError(
+                    f"{where}: {name} of shape {shapes[name]} do not belong to the {task.name} "
+                    f"task (want (N, {', '.join(map(str, tail))}))"
+                )
+    if dataset.val_mask.dtype != bool or dataset.val_mask.all() or not dataset.val_mask.any():
+        raise ValueError(f"{where}: val_mask must be boolean with samples on both sides")
+    for name in ("states", "plans"):
+        array = getattr(dataset, name)
+        if not np.issubdtype(array.dtype, np.floating):
+            raise ValueError(f"{where}: {name} are {array.dtype}, not floating point")
+        rows = ~np.isfinite(array.reshape(n, -1)).all(axis=1)
+        if rows.any():
+            raise ValueError(
+                f"{where}: {int(rows.sum())} of {n} samples have non-finite {name} "
+                f"(first at index {int(np.argmax(rows))})"
+            )
+
+
+def save_dataset(path: str | Path, dataset: Dataset, meta: dict[str, Any]) -> None:
+    """Check a dataset (:func:`check_dataset`) and write it with its provenance as ``.npz``.
+
+    Args:
+        path: the target file (written atomically).
         dataset: the samples.
         meta: JSON-compatible provenance (planner config, run config, iteration, ...),
             stored as one JSON string under ``meta``.
+
+    Raises:
+        ValueError: if the samples are not fit to train on; nothing is written then.
     """
+    check_dataset(dataset, str(path))
     buffer = io.BytesIO()
     np.savez(buffer, **dataset._asdict(), meta=np.array(json.dumps(meta)))
     write_atomic(path, lambda f: f.write(buffer.getbuffer()))
 
 
-def load_dataset(path: str | Path) -> tuple[Dataset, dict[str, Any]]:
-    """Read a dataset written by :func:`save_dataset`.
+def load_dataset(path: str | Path, task: Task | None = None) -> tuple[Dataset, dict[str, Any]]:
+    """Read and check (:func:`check_dataset`) a dataset written by :func:`save_dataset`.
+
+    Args:
+        path: the ``.npz`` file.
+        task: the task its samples must belong to; None skips the shape check.
 
     Returns:
         The dataset and its provenance dictionary.
 
     Raises:
-        ValueError: if the file is missing, damaged or lacks dataset fields.
+        ValueError: one line naming the file, if it is missing, damaged (a truncated
+            file, say), lacks dataset fields or holds samples unfit to train on.
     """
     try:
         with np.load(path, allow_pickle=False) as data:
             arrays = {name: data[name] for name in (*Dataset._fields, "meta")}
-    except (OSError, ValueError, KeyError, EOFError) as err:
-        raise ValueError(f"{path} is not a readable self-play dataset: {err}") from None
-    meta = json.loads(str(arrays.pop("meta")))
-    return Dataset(**arrays), meta
+        meta = json.loads(str(arrays.pop("meta")))
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as err:
+        reason = one_line(str(err)) or type(err).__name__
+        raise ValueError(f"{path} is not a readable self-play dataset: {reason}") from None
+    if not isinstance(meta, dict):
+        raise ValueError(f"{path} is not a readable self-play dataset: its meta is not a mapping")
+    dataset = Dataset(**arrays)
+    check_dataset(dataset, str(path), task)
+    return dataset, meta

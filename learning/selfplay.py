@@ -154,9 +154,10 @@ class SelfPlay:
     Args:
         config: the run configuration.
         out: the run folder.
-        resume: continue from ``out/checkpoints/latest.pt`` if it exists (a folder
-            without one starts fresh); without it, a folder that holds checkpoints is
-            refused.
+        resume: continue the run in ``out`` from its newest complete checkpoint
+            (``latest.pt``, or an ``iter_NNN.pt`` written after it by a run that was killed
+            or ran out of disk); a folder without checkpoints starts fresh. Without it, a
+            folder that holds checkpoints is refused.
         progress: show progress bars and a line per iteration.
         device: torch device of the prior; default CUDA if available, else CPU.
 
@@ -186,22 +187,50 @@ class SelfPlay:
         }
         self.planner = make_planner(config.planner, config.task, **overrides)
         self.backend = None if config.backend is None else get_backend(config.backend)
-        latest = self.checkpoints / "latest.pt"
         self.resumed: dict[str, Any] | None = None
         # Dot files are temporaries a killed write may have left; they are no checkpoints.
         in_use = self.checkpoints.is_dir() and any(
             not p.name.startswith(".") for p in self.checkpoints.iterdir()
         )
-        if resume and latest.exists():
-            self.resumed = read_checkpoint(latest)
-            _check_resumable(self.resumed, latest, self.task, config)
+        if resume and in_use:
+            self.resume_path = self._resume_point()
+            self.resumed = read_checkpoint(self.resume_path)
+            _check_resumable(self.resumed, self.resume_path, self.task, config)
+            self._check_datasets(int(self.resumed["iteration"]))
         elif in_use:
             raise CheckpointError(
-                f"{self.checkpoints} holds checkpoints but no latest.pt to resume from"
-                if resume
-                else f"{self.out} already holds a run; pass --resume to continue it or choose "
+                f"{self.out} already holds a run; pass --resume to continue it or choose "
                 "another output folder"
             )
+
+    def _resume_point(self) -> Path:
+        """The checkpoint to resume from: ``latest.pt``, or the newest complete iteration.
+
+        Every checkpoint is written atomically, and ``iter_NNN.pt`` before ``latest.pt``;
+        a run killed (or out of disk) between the two leaves an iteration newer than
+        ``latest.pt``, or no ``latest.pt`` at all, and resumes from that iteration.
+        """
+        latest = self.checkpoints / "latest.pt"
+        iterations = sorted(
+            (int(p.stem[5:]), p) for p in self.checkpoints.glob("iter_*.pt") if p.stem[5:].isdigit()
+        )
+        if latest.exists():
+            newest = iterations[-1][0] if iterations else -1
+            stored = read_checkpoint(latest)
+            if int(stored["iteration"]) >= newest:
+                return latest
+        if not iterations:
+            raise CheckpointError(
+                f"{self.checkpoints} holds no complete checkpoint to resume from (no latest.pt "
+                "or iter_NNN.pt); remove the folder or choose another to start afresh"
+            )
+        return iterations[-1][1]
+
+    def _check_datasets(self, done: int) -> None:
+        """Read back, before any compute, every dataset a resumed run will train on again."""
+        if self.config.aggregate:
+            for i in range(1, done + 1):
+                load_dataset(_dataset_path(self.out, i), self.task)
 
     # -- pieces ---------------------------------------------------------------
 
@@ -321,12 +350,18 @@ class SelfPlay:
             }
             done = 0
         else:
-            prior = prior_from_checkpoint(self.resumed, self.checkpoints / "latest.pt", self.device)
+            prior = prior_from_checkpoint(self.resumed, self.resume_path, self.device)
             optimizer = make_optimizer(prior.net, cfg.learning_rate)
             optimizer.load_state_dict(self.resumed["optimizer"])
             run_state = self.resumed["run_state"]
             threshold = run_state["threshold"].numpy()
             done = int(self.resumed["iteration"])
+            if self.resume_path.name != "latest.pt":
+                # The interrupted run wrote this iteration's checkpoint but not the
+                # files after it: write those now, as its _save would have.
+                if run_state["best_iteration"] == done:
+                    save_checkpoint(self.checkpoints / "best.pt", self.resumed)
+                save_checkpoint(self.checkpoints / "latest.pt", self.resumed)
 
         fresh = self.resumed is None
         if not fresh and done >= cfg.learning_iterations:

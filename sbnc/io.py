@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import contextlib
 import csv
+import errno
 import io
 import json
 import math
@@ -32,31 +33,42 @@ def temporary_path(path: str | Path) -> Path:
 def write_atomic(path: str | Path, write: Callable[[IO[bytes]], None]) -> None:
     """Write a file so that it is either absent/old or complete, never partial.
 
+    A symbolic link is written through: its target gets the content and the link stays.
+
     Args:
         path: the target file; its folder is created if needed.
         write: writes the content to the binary file object it is given.
+
+    Raises:
+        OSError: with ``filename`` set to ``path``, whatever stopped the write (a full
+            disk, say), so that every message names the file.
     """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
+    shown = os.fspath(path)
+    path = Path(os.path.realpath(path)) if os.path.islink(path) else Path(path)
     # A unique dot-name in the same folder (so the rename is atomic); opened with "x" so
     # the file gets the usual umask permissions, unlike tempfile's private 0600 files.
     tmp = temporary_path(path)
     try:
+        if os.path.islink(path):
+            raise OSError(errno.ELOOP, os.strerror(errno.ELOOP))
+        path.parent.mkdir(parents=True, exist_ok=True)
         with open(tmp, "xb") as f:
             write(f)
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
-    except BaseException:
+        # The rename is durable only once the folder's entry is on disk too.
+        dir_fd = os.open(path.parent, os.O_RDONLY)
+        try:
+            os.fsync(dir_fd)
+        finally:
+            os.close(dir_fd)
+    except BaseException as err:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
+        if isinstance(err, OSError) and err.filename != shown:
+            raise OSError(err.errno, err.strerror or str(err), shown) from err
         raise
-    # The rename is durable only once the folder's entry is on disk too.
-    dir_fd = os.open(path.parent, os.O_RDONLY)
-    try:
-        os.fsync(dir_fd)
-    finally:
-        os.close(dir_fd)
 
 
 def write_text(path: str | Path, text: str) -> None:

@@ -8,9 +8,9 @@ read-only file system, ``/proc``, a folder where a file is wanted or the reverse
 in one line before any compute, and a path that can leaves nothing behind.
 
 A command that owns a run folder (``selfplay``, ``table1``, ``sim2real``) holds
-:func:`run_folder_lock` on it for the whole run: an exclusive ``flock`` (through the
-``filelock`` library) on ``FOLDER/.sbnc.lock``, with the holder's pid, host and command in
-``FOLDER/.sbnc.lock.holder``. The kernel drops the lock when its holder dies, so a lock
+:func:`run_folder_lock` on it for the whole run: an exclusive ``flock`` on the folder,
+marked as a run folder by ``FOLDER/.sbnc.lock``, with the holder's pid, host and command
+in ``FOLDER/.sbnc.lock.holder``. The kernel drops the lock when its holder dies, so a lock
 left by a killed run is taken over by the next one. Taking the lock also removes the
 temporaries that killed atomic writes (:func:`sbnc.io.write_atomic`) left in the folder.
 """
@@ -19,6 +19,8 @@ from __future__ import annotations
 
 import contextlib
 import datetime
+import errno
+import fcntl
 import json
 import os
 import re
@@ -78,13 +80,16 @@ def _probe(folder: Path, name: str = "sbnc-probe") -> None:
             path.mkdir()
             made.append(path)
         probe = temporary_path(folder / name)
-        with open(probe, "xb") as f:
-            f.write(b"probe\n")
-            f.flush()
-            os.fsync(f.fileno())
-        # A run taking this folder's lock right now may have removed it already.
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(probe)
+        try:
+            with open(probe, "xb") as f:
+                f.write(b"probe\n")
+                f.flush()
+                os.fsync(f.fileno())
+        finally:
+            # Also when the write failed (a full disk leaves the created file behind); a run
+            # taking this folder's lock right now may have removed it already.
+            with contextlib.suppress(FileNotFoundError):
+                os.unlink(probe)
     finally:
         for path in reversed(made):
             with contextlib.suppress(OSError):
@@ -124,16 +129,25 @@ def check_file(flag: str, path: str | Path) -> Path:
     path, shown = Path(raw), one_line(raw)
     if raw.endswith(("/", os.sep)) or path.name in ("", ".", ".."):
         raise OutputError(f"{flag} {shown}: names a folder; give a file path")
+    if path.is_symlink():
+        # Results are written through a link to its target (sbnc.io.write_atomic), which
+        # is then the path to check; a link that never reaches a file is refused.
+        try:
+            os.stat(path)
+        except OSError as err:
+            if err.errno == errno.ELOOP:
+                raise OutputError(f"{flag} {shown}: is a symbolic link loop") from None
+        path = Path(os.path.realpath(path))
     if path.is_dir():
         raise OutputError(f"{flag} {shown}: is a folder; give a file path")
-    if os.path.lexists(path) and not (path.is_file() or path.is_symlink()):
+    if os.path.lexists(path) and not path.is_file():
         # The atomic write would replace it (a device, a pipe, a socket) with a file.
         raise OutputError(f"{flag} {shown}: exists and is not a regular file")
     try:
         _probe(path.parent, path.name)
     except (OSError, ValueError) as err:
         raise _cannot(flag, shown, err, path.parent) from None
-    return path
+    return Path(raw)
 
 
 def check_folder(flag: str, path: str | Path) -> Path:
@@ -235,7 +249,7 @@ def describe_holder(holder: dict | None) -> str:
     return one_line(", ".join(parts))
 
 
-# Locks this process holds, by lock-file path: a nested acquisition (the command line,
+# Locks this process holds, by folder: a nested acquisition (the command line,
 # then the library it calls) shares the outer one instead of blocking on itself.
 _HELD: dict[str, list] = {}
 
@@ -246,9 +260,12 @@ def run_folder_lock(
 ) -> Iterator[Path]:
     """Hold the exclusive lock on run folder ``folder`` (created if missing).
 
-    On taking the lock it removes stale temporaries (:func:`remove_temporaries`) and
-    records this process as the holder; on leaving it removes the holder record.
-    Re-entering it in the process that holds it is a no-op.
+    The lock is an ``flock`` on the folder itself, so deleting ``.sbnc.lock`` (the marker
+    that names a run folder) cannot let a second writer in. On taking it, it removes stale
+    temporaries (:func:`remove_temporaries`) and records this process as the holder; on
+    leaving it removes the holder record, and a folder it made that holds nothing else
+    (a run refused or failed before writing) is removed again. Re-entering it in the
+    process that holds it is a no-op.
 
     Args:
         folder: the run folder.
@@ -257,41 +274,41 @@ def run_folder_lock(
 
     Raises:
         FolderInUseError: one line naming the holder, if another process holds the lock.
-        OutputError: if the folder cannot be made.
+        OutputError: if the folder cannot be made or locked.
     """
-    from filelock import FileLock, Timeout
-
     folder = Path(folder)
+    shown = one_line(str(folder))
+    # The folder and any missing parents, deepest first: removed again if left empty.
+    made = [p for p in (folder, *folder.parents) if not os.path.lexists(p)]
     try:
         folder.mkdir(parents=True, exist_ok=True)
+        fd = os.open(folder, os.O_RDONLY | os.O_DIRECTORY)
     except OSError as err:
-        raise OutputError(
-            f"{flag} {one_line(str(folder))}: cannot make the folder: {_reason(err)}"
-        ) from None
-    lock_path = os.path.realpath(folder / LOCK_NAME)
-    held = _HELD.get(lock_path)
+        raise OutputError(f"{flag} {shown}: cannot make the folder: {_reason(err)}") from None
+    key = os.path.realpath(folder)
+    held = _HELD.get(key)
     if held is not None:
+        os.close(fd)
         held[1] += 1
         try:
             yield folder
         finally:
             held[1] -= 1
         return
-    lock = FileLock(lock_path, timeout=0)
     try:
-        lock.acquire()
-    except Timeout:
-        raise FolderInUseError(
-            f"{flag} {one_line(str(folder))} is in use by {describe_holder(read_holder(folder))}; "
-            "wait for it to finish or choose another folder"
-        ) from None
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
     except OSError as err:
-        raise OutputError(
-            f"{flag} {one_line(str(folder))}: cannot lock it: {_reason(err)}"
-        ) from None
-    _HELD[lock_path] = [lock, 1]
+        os.close(fd)
+        if err.errno in (errno.EWOULDBLOCK, errno.EAGAIN):
+            raise FolderInUseError(
+                f"{flag} {shown} is in use by {describe_holder(read_holder(folder))}; "
+                "wait for it to finish or choose another folder"
+            ) from None
+        raise OutputError(f"{flag} {shown}: cannot lock it: {_reason(err)}") from None
+    _HELD[key] = [fd, 1]
     holder_path = folder / HOLDER_NAME
     try:
+        (folder / LOCK_NAME).touch()
         remove_temporaries(folder)
         record = {
             "pid": os.getpid(),
@@ -302,7 +319,18 @@ def run_folder_lock(
         write_json(holder_path, record)
         yield folder
     finally:
-        del _HELD[lock_path]
+        del _HELD[key]
         with contextlib.suppress(OSError):
             holder_path.unlink()
-        lock.release()
+        if made:
+            _remove_if_unused(made)
+        os.close(fd)  # releases the flock
+
+
+def _remove_if_unused(made: list[Path]) -> None:
+    """Remove the run folder ``made[0]`` if it holds only its lock marker, then its made parents."""
+    with contextlib.suppress(OSError):
+        if {p.name for p in made[0].iterdir()} <= {LOCK_NAME}:
+            (made[0] / LOCK_NAME).unlink(missing_ok=True)
+            for path in made:
+                path.rmdir()

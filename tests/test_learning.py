@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import os
+import shutil
 import subprocess
 import sys
 
@@ -17,6 +19,7 @@ from tensorboard.backend.event_processing.event_accumulator import EventAccumula
 from learning import (
     CheckpointError,
     CheckpointMismatchError,
+    Dataset,
     Prior,
     SelfPlay,
     load_dataset,
@@ -24,6 +27,7 @@ from learning import (
     preset,
     read_checkpoint,
     run_selfplay,
+    save_dataset,
     warm_start,
 )
 from learning.checkpoint import make_checkpoint, save_checkpoint
@@ -283,3 +287,76 @@ def test_importing_learning_loads_no_framework():
         env={**os.environ, "PYTHONWARNINGS": "ignore"},
     )
     assert result.stdout.strip() == ""
+
+
+def test_a_run_stopped_between_its_iteration_and_latest_checkpoint_resumes(full_run, tmp_path):
+    out, summary = full_run
+    short = dataclasses.replace(TINY, learning_iterations=1)
+    for case in ("no latest.pt", "latest.pt one iteration behind"):
+        folder = tmp_path / case.replace(" ", "_")
+        run_selfplay(short, folder, progress=False)
+        checkpoints = folder / "checkpoints"
+        # A full disk (or a kill) after iter_001.pt was written but before latest.pt was.
+        if case == "no latest.pt":
+            (checkpoints / "latest.pt").unlink()
+        else:
+            shutil.copyfile(checkpoints / "iter_000.pt", checkpoints / "latest.pt")
+        assert SelfPlay(TINY, folder, resume=True).resume_path.name == "iter_001.pt"
+        resumed = run_selfplay(TINY, folder, resume=True, progress=False)
+        a = read_checkpoint(out / "checkpoints" / "latest.pt")
+        b = read_checkpoint(checkpoints / "latest.pt")
+        assert tensors_equal(a["model"], b["model"]), case
+        assert untimed(resumed["history"]) == untimed(summary["history"]), case
+
+
+def test_a_folder_without_a_complete_checkpoint_says_so(tmp_path):
+    checkpoints = tmp_path / "checkpoints"
+    checkpoints.mkdir()
+    (checkpoints / "notes.txt").write_text("not a checkpoint\n")
+    with pytest.raises(CheckpointError, match="no complete checkpoint to resume from"):
+        SelfPlay(TINY, tmp_path, resume=True)
+
+
+@pytest.mark.parametrize("damage", ["truncated", "nan plans", "wrong task shape"])
+def test_a_damaged_dataset_stops_a_resume_before_compute(full_run, tmp_path, damage, monkeypatch):
+    out, _ = full_run
+    folder = tmp_path / "run"
+    shutil.copytree(out, folder)
+    path = folder / "datasets" / "dataset_001.npz"
+    if damage == "truncated":
+        path.write_bytes(path.read_bytes()[:100])
+    else:
+        dataset, meta = load_dataset(path)
+        if damage == "nan plans":
+            plans = dataset.plans.copy()
+            plans[3] = np.nan
+            dataset = dataset._replace(plans=plans)
+        else:
+            dataset = dataset._replace(plans=dataset.plans[:, :, :0])
+        np.savez(path, **dataset._asdict(), meta=np.array(json.dumps(meta)))
+    monkeypatch.setattr(
+        "learning.selfplay.plan_states", lambda *a, **k: pytest.fail("planned before checking")
+    )
+    with pytest.raises(ValueError) as err:
+        SelfPlay(dataclasses.replace(TINY, learning_iterations=3), folder, resume=True)
+    message = str(err.value)
+    assert "dataset_001.npz" in message and "\n" not in message
+    assert {
+        "truncated": "not a readable",
+        "nan plans": "1 of 32 samples have non-finite plans",
+        "wrong task shape": "do not belong to the pendulum task",
+    }[damage] in message
+
+
+def test_a_dataset_with_nan_plans_is_never_written(tmp_path):
+    n = 4
+    dataset = Dataset(
+        states=np.zeros((n, 2), np.float32),
+        plans=np.full((n, 10, 1), np.nan, np.float32),
+        costs=np.zeros(n, np.float32),
+        cost_history=np.zeros((n, 5), np.float32),
+        val_mask=np.array([True, False, False, False]),
+    )
+    with pytest.raises(ValueError, match="4 of 4 samples have non-finite plans"):
+        save_dataset(tmp_path / "d.npz", dataset, {})
+    assert list(tmp_path.iterdir()) == []
