@@ -6,9 +6,10 @@ or more simulation steps than the planners' int32 counter holds, fails in a seco
 with a message naming the size asked for, not after minutes of compute with a numpy
 ``MemoryError``, an XLA ``RESOURCE_EXHAUSTED`` or a silently wrapped counter.
 
-The estimates are lower bounds (the arrays a run must hold at once, in float32), so a
-run that is refused could never have finished; one that passes may still run out of
-memory, which the command line reports in one line too.
+The estimates count the arrays a run holds at its peak, calibrated against measured
+peak memory on both engines and given a margin (:data:`MARGIN`), so a run that is refused
+would have met the out-of-memory killer; one that passes may still run out of memory
+next to other programs, which the command line reports in one line too.
 """
 
 from __future__ import annotations
@@ -125,18 +126,53 @@ def check_counter(request: str, steps: int, what: str) -> None:
         )
 
 
-def plan_footprint(task: Any, planner: Any, batch: int, iterations: int) -> Footprint:
-    """The memory one jitted ``plan`` call of ``batch`` states must hold at once.
+MARGIN = 1.25
+"""Factor on every estimate: the measured peaks (docs/results.md) stay below it."""
+STEP_SLACK = 24
+"""Float32 values per simulated step besides the trajectory itself (the per-step costs,
+masks and slices XLA materialises), calibrated against measured peaks."""
+
+
+def _floats_per_step(task: Any, backend: str) -> int:
+    """Float32-equivalent values one simulated step holds at the peak of an iteration.
+
+    MJX keeps each step's qpos, qvel, sensors and controls (and the controls' copy). The
+    C engine also holds MuJoCo's float64 buffers (full physics state, sensors and
+    controls, each two float32 wide) and the float32 trajectory twice (the host result
+    and JAX's copy of it).
+    """
+    model = task.mj_model
+    trajectory = model.nq + model.nv + model.nsensordata
+    if backend == "mjx":
+        return trajectory + 2 * task.nu + STEP_SLACK
+    import mujoco
+
+    state = mujoco.mj_stateSize(model, mujoco.mjtState.mjSTATE_FULLPHYSICS.value)
+    host = 2 * (state + model.nsensordata + task.nu)
+    return host + 2 * trajectory + 2 * task.nu + STEP_SLACK
+
+
+def plan_footprint(
+    task: Any, planner: Any, batch: int, iterations: int, backend: str = "c"
+) -> Footprint:
+    """The memory one jitted ``plan`` call of ``batch`` states needs, with :data:`MARGIN`.
 
     Per iteration every state rolls out N + 1 sequences (the iterate and N perturbed
     ones) over the horizon H; the scan keeps each state's best cost after every
     iteration; SBNC's tree has room for the whole budget (one node per iteration, or one
     per action under batched expansion), each holding a plan.
+
+    Args:
+        task: the task.
+        planner: the planner (its ``num_samples`` and, for SBNC, its tree options).
+        batch: states planned in one call.
+        iterations: SBPC iterations per plan.
+        backend: the rollout engine's name; anything but ``"mjx"`` (the JAX
+            implementation, on any device) counts the C engine's host buffers, the larger.
     """
-    model = task.mj_model
     rollouts = planner.num_samples + 1
     horizon = task.horizon_steps
-    floats_per_step = model.nq + model.nv + model.nsensordata + 2 * task.nu
+    floats_per_step = _floats_per_step(task, "mjx" if backend == "mjx" else "c")
     knots = task.num_knots * task.nu
     trajectories = batch * rollouts * horizon * floats_per_step * FLOAT
     candidates = batch * (2 * rollouts - 1) * knots * FLOAT
@@ -151,7 +187,7 @@ def plan_footprint(task: Any, planner: Any, batch: int, iterations: int) -> Foot
         nodes = iterations * per_step + 1
         node_bytes = (knots + 6 + len(actions) + 8) * FLOAT
         footprint += Footprint(batch * nodes * node_bytes, f"{batch} x {nodes} tree nodes")
-    return footprint
+    return Footprint(int(MARGIN * footprint.bytes), footprint.what)
 
 
 def plan_steps(task: Any, planner: Any, iterations: int) -> int:
@@ -167,6 +203,7 @@ def check_plan_size(
     iterations: int,
     extra: Footprint | None = None,
     mpc_steps: int = 0,
+    backend: str = "c",
 ) -> None:
     """Refuse a plan (or MPC episode) that cannot fit this machine; see the module doc.
 
@@ -179,11 +216,12 @@ def check_plan_size(
         extra: memory the command holds besides the plan call (its results).
         mpc_steps: control steps of an MPC episode (0: planning mode), whose counter
             sums every replan's steps.
+        backend: the rollout engine's name (see :func:`plan_footprint`).
 
     Raises:
         SizeError: with a one-line message naming ``request``.
     """
-    need = plan_footprint(task, planner, batch, iterations)
+    need = plan_footprint(task, planner, batch, iterations, backend)
     if mpc_steps:
         model = task.mj_model
         per_step = batch * (model.nq + model.nv + task.nu + 2) * FLOAT + 8

@@ -346,9 +346,12 @@ def _host_rollout(
                 )
             break
 
-    out = np.concatenate(
-        [state[..., engine.qpos_at : engine.qvel_at + model.nv], sensordata], axis=-1
-    ).astype(np.float32)
+    # Cast into one float32 array slice by slice: a float64 concatenation first would
+    # hold a third copy of every trajectory at the peak.
+    width = model.nq + model.nv
+    out = np.empty((nseq, horizon, width + model.nsensordata), np.float32)
+    out[..., :width] = state[..., engine.qpos_at : engine.qvel_at + model.nv]
+    out[..., width:] = sensordata
     dt = np.repeat([m.opt.timestep for m in world_models], batch)
     failed = _failed(engine, dt, state)
     diverged = failed | ~np.isfinite(out).all(axis=(1, 2))

@@ -1,0 +1,71 @@
+"""The memory estimate against measured peaks: it must cover a run's growth, with little waste."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+
+from sbnc.limits import plan_footprint
+from sbnc.planners import make_planner
+from sbnc.tasks import get_task
+
+PEAK = """
+import resource, sys
+import jax, jax.numpy as jnp
+from sbnc.backends import get_backend
+from sbnc.planners import make_planner
+from sbnc.tasks import get_task
+
+task_name, planner_name, backend, batch = sys.argv[1:5]
+task, batch = get_task(task_name), int(batch)
+s0 = jax.tree.map(lambda a: jnp.broadcast_to(a, (batch, *a.shape)), task.initial_state())
+keys = jax.random.split(jax.random.PRNGKey(0), batch)
+result = make_planner(planner_name, task_name).plan(
+    task, s0, None, iterations=2, backend=get_backend(backend), keys=keys
+)
+jax.block_until_ready(result.best_x)
+print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024)
+"""
+
+
+def peak_bytes(task: str, planner: str, backend: str, batch: int) -> int:
+    """Peak resident memory of a fresh process that plans ``batch`` states."""
+    out = subprocess.run(
+        [sys.executable, "-c", PEAK, task, planner, backend, str(batch)],
+        capture_output=True,
+        text=True,
+        timeout=240,
+        check=True,
+    )
+    return int(out.stdout.split()[-1])
+
+
+# MJX on the point mass: its crane program takes minutes to compile on a CPU.
+@pytest.mark.parametrize(("backend", "task"), [("c", "crane"), ("mjx", "point_mass")])
+def test_the_estimate_covers_the_measured_growth_of_a_plan(backend, task):
+    # The growth between two batch sizes cancels the process's fixed cost (the runtime,
+    # the compiled program), leaving what the estimate models.
+    planner, small, large = "mppi", 32, 160
+    measured = peak_bytes(task, planner, backend, large) - peak_bytes(task, planner, backend, small)
+    model = get_task(task)
+    p = make_planner(planner, task)
+
+    def estimate(batch: int) -> int:
+        return plan_footprint(model, p, batch, 2, backend).bytes
+
+    estimated = estimate(large) - estimate(small)
+    assert measured > 0
+    assert estimated >= measured, (estimated, measured)
+    if backend == "c":
+        # On the C engine the estimate is calibrated, not only a bound: no more than 2x.
+        assert estimated <= 2 * measured, (estimated, measured)
+
+
+def test_the_c_engine_is_counted_as_the_larger_where_the_engine_is_unknown():
+    task, planner = get_task("cube"), make_planner("sbnc", "cube")
+    c = plan_footprint(task, planner, 8, 10)
+    mjx = plan_footprint(task, planner, 8, 10, "mjx")
+    assert c.bytes > mjx.bytes > 0
+    assert plan_footprint(task, planner, 16, 10).bytes > c.bytes
