@@ -36,8 +36,10 @@ from sbnc.planners import PLANNER_NAMES
 from sbnc.tasks import get_task
 from sbnc_cli import main
 
-# Hypothesis keeps caches in ./.hypothesis; the fuzz leaves the checkout as it found it.
-set_hypothesis_home_dir(tempfile.mkdtemp(prefix="sbnc-hypothesis-"))
+# Hypothesis keeps caches in ./.hypothesis; the fuzz leaves the checkout as it found it,
+# and the temporary home is removed when the session ends.
+_HYPOTHESIS_HOME = tempfile.TemporaryDirectory(prefix="sbnc-hypothesis-")
+set_hypothesis_home_dir(_HYPOTHESIS_HOME.name)
 
 FUZZ = settings(
     max_examples=30,
