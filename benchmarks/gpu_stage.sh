@@ -103,6 +103,24 @@ for stage in "$@"; do
     # Where Warp's rollout leaves MJX's: per-step state and sensor differences, by variant.
     warp-agreement) run capped WARP_AGREEMENT python3 benchmarks/warp_agreement.py --task crane \
                       --sequences 8 --json "$OUT/res/warp_agreement.json" ;;
+    # What re-simulating each returned plan alone costs on MJX (self-play's hot path): the
+    # batch-of-one lax.map of open_loop_cost against one vmapped rollout of the same plans.
+    resim) run capped RESIM python3 -c "if 1:
+             import sys, time, jax, jax.numpy as jnp
+             from sbnc.backends import MJXBackend
+             from sbnc.io import write_json
+             from sbnc.rollout import open_loop_cost
+             from sbnc.tasks import get_task
+             task, rows = get_task('crane'), []
+             for states in (64, 1024):
+                 s0 = task.sample_initial_states(jax.random.PRNGKey(0), states)
+                 x = jnp.broadcast_to(task.nominal_controls(), (states, *task.nominal_controls().shape))
+                 p = jax.tree.map(lambda a: jnp.broadcast_to(a, (states, *a.shape)), task.nominal_params())
+                 vm = jax.jit(lambda s, u: jax.vmap(lambda si, ui, pi: task.trajectory_cost(jax.tree.map(lambda a: a[0], MJXBackend().rollout(task, pi, si, task.knots_to_controls(ui)[None]))))(s, u, p))
+                 for name, fn in (('lax_map_alone', lambda: open_loop_cost(task, s0, x, MJXBackend())), ('vmapped', lambda: vm(s0, x))):
+                     jax.block_until_ready(fn()); t = time.perf_counter(); jax.block_until_ready(fn())
+                     rows.append(dict(states=states, how=name, seconds=time.perf_counter() - t)); print(rows[-1], flush=True)
+                     write_json(sys.argv[1], rows)" "$OUT/res/resim.json" ;;
     mpc-auto) run capped MPC_AUTO python3 benchmarks/bench_mpc.py --tasks crane --planner sbnc --backend auto \
                 --iterations 5 --repeats ${MPC_REPEATS:-5} --json "$OUT/res/mpc_auto.json" ;;
     table1-resume) table1_resumed "table1-$TABLE1_TASK" "$TABLE1_TASK" ${TABLE1_ARGS:-} ;;
