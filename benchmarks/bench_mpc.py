@@ -19,12 +19,12 @@ import jax
 import numpy as np
 from common import call_times, host_metadata
 
-from sbnc.argtypes import positive_int
 from sbnc.backends import choose_backend, get_backend
 from sbnc.io import write_json
 from sbnc.mpc import control_steps
 from sbnc.planners import PLANNER_NAMES, make_planner
 from sbnc.tasks import get_task
+from sbnc_cli.argtypes import positive_int
 
 
 def main() -> None:

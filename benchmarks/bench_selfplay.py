@@ -27,11 +27,11 @@ from common import call_times, host_metadata
 from learning.dataset import plan_states
 from learning.prior import Prior
 from learning.train import fit, make_optimizer
-from sbnc.argtypes import positive_int
 from sbnc.backends import BACKEND_NAMES, default_backend, get_backend
 from sbnc.io import write_json
 from sbnc.planners import PLANNER_NAMES, make_planner
 from sbnc.tasks import TASK_NAMES, get_task
+from sbnc_cli.argtypes import positive_int
 
 
 def median_seconds(fn, repeats: int) -> float:

@@ -7,8 +7,8 @@ Warm-start any planner from a trained prior::
     prior = load_prior("checkpoints/crane_prior.pt", task)
     result = planner.plan(task, s0, warm_start(prior, task, s0), key, iterations)
 
-Names are imported on first use, so importing ``learning`` (or ``learning.cli``, which
-``sbnc --help`` does) loads neither PyTorch nor JAX and changes no global state.
+Names are imported on first use, so importing ``learning`` loads neither PyTorch nor JAX
+and changes no global state.
 """
 
 from __future__ import annotations

@@ -11,7 +11,7 @@ import json
 from dataclasses import dataclass
 from typing import Any
 
-from sbnc.planners import PLANNER_NAMES
+from sbnc.planners import PLANNER_NAMES, Planner, make_planner
 from sbnc.tasks import TASK_NAMES
 
 
@@ -97,6 +97,15 @@ class SelfPlayConfig:
             raise ValueError(f"hidden must be positive layer widths, got {self.hidden!r}")
         if not (isinstance(self.seed, int) and self.seed >= 0):
             raise ValueError(f"seed must be an integer >= 0, got {self.seed!r}")
+
+    def make_planner(self) -> Planner:
+        """pi_SBPC: the planner tuned for the task, ``num_samples`` and ``noise_level`` if set."""
+        overrides = {
+            k: v
+            for k, v in (("num_samples", self.num_samples), ("noise_level", self.noise_level))
+            if v is not None
+        }
+        return make_planner(self.planner, self.task, **overrides)
 
     def to_dict(self) -> dict[str, Any]:
         """The configuration as JSON-compatible values (tuples become lists)."""

@@ -59,7 +59,6 @@ from learning.train import data_parallel_size, fit, make_optimizer
 from sbnc.backends import default_backend, get_backend
 from sbnc.io import write_json
 from sbnc.outputs import run_folder_lock
-from sbnc.planners import make_planner
 from sbnc.progress import bar as progress_bar
 from sbnc.rollout import open_loop_cost
 from sbnc.tasks import SimState, Task, get_task
@@ -179,12 +178,7 @@ class SelfPlay:
         )
         self.checkpoints = self.out / "checkpoints"
         self.task = get_task(config.task)
-        overrides = {
-            k: v
-            for k, v in (("num_samples", config.num_samples), ("noise_level", config.noise_level))
-            if v is not None
-        }
-        self.planner = make_planner(config.planner, config.task, **overrides)
+        self.planner = config.make_planner()
         self.backend = None if config.backend is None else get_backend(config.backend)
         latest = self.checkpoints / "latest.pt"
         self.resumed: dict[str, Any] | None = None

@@ -1,11 +1,13 @@
-"""The ``sbnc`` command line, the leaf above every layer.
+"""The ``sbnc`` command line, the leaf above every layer, and the only place arguments are
+parsed.
 
-The core (``sbnc``), the learned prior (``learning``) and the sim-to-real evaluation
-(``sim2real``) each define their own subcommands' arguments and runners; this package
-only assembles them into one parser, so no library layer imports the command line and
-the import graph has no cycle. A leaf package is explicit where an entry-point group
-would be implicit: the command list is readable here, and works from a source checkout
-without installed metadata.
+Each command is a :class:`~sbnc_cli.command.Command` in its own module (``plan``,
+``table1``, ``selfplay``, ``sim2real``): its flags and the parts of its run that differ,
+over the one skeleton every command runs. The libraries below (``sbnc``, ``learning``,
+``sim2real``) take configuration objects and return results; none imports argparse or
+this package, so the import graph has no cycle. The command list is explicit
+(:data:`sbnc_cli.main.COMMANDS`) where an entry-point group would be implicit, and works
+from a source checkout without installed metadata.
 """
 
 from __future__ import annotations

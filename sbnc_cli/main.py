@@ -1,16 +1,33 @@
-"""The ``sbnc`` entry point: one parser over every layer's subcommands."""
+"""The ``sbnc`` entry point: one parser over every command.
+
+A command's module is imported only when that command is parsed, so ``sbnc --help`` and
+``sbnc --version`` load neither JAX nor PyTorch.
+"""
 
 from __future__ import annotations
 
 import argparse
-import os
+import importlib
 import sys
 from collections.abc import Sequence
-from pathlib import Path
+from typing import Any
 
-from sbnc.diagnostics import count_divergences
 from sbnc.outputs import one_line
-from sbnc_cli.backend import auto_backend
+from sbnc_cli.process import PROCESS_SETTINGS, configure_process
+
+COMMANDS: dict[str, tuple[str, str]] = {
+    "plan": ("sbnc_cli.plan", "plan from one initial state with one planner"),
+    "table1": (
+        "sbnc_cli.table1",
+        "Experiment 1: Table I, Fig. 3 and Fig. 4 (theta0 sweep over every planner)",
+    ),
+    "selfplay": ("sbnc_cli.selfplay", "train the learned prior pi_LM by self-play"),
+    "sim2real": (
+        "sbnc_cli.sim2real",
+        "evaluate pi_LM, pi_SBPC and pi_SBPC+LM on domain-randomised dynamics (Fig. 6)",
+    ),
+}
+"""Command name -> (the module whose ``COMMAND`` runs it, its line in ``sbnc --help``)."""
 
 
 class OneLineErrorParser(argparse.ArgumentParser):
@@ -38,52 +55,24 @@ class VersionAction(argparse.Action):
         parser.exit(0)
 
 
-PROCESS_SETTINGS = """\
-process settings: the command line (never the library) runs PyTorch on one CPU thread,
-which fixes the prior's summation order and is the fastest setting for its small layers,
-and sets NCCL_NVLS_ENABLE=0 (unless set) for multi-GPU training; with --compile-cache auto
-(the default) it keeps a persistent JAX compilation cache in ~/.cache/sbnc/jax on an
-accelerator, where a second run of the same shapes then skips the XLA compile (off on the
-CPU, where XLA:CPU logs a machine-feature error on every cache hit and gains nothing with
-the C engine). Rollouts that diverge are counted and summarised in one line."""
+class LazyCommands(argparse._SubParsersAction):
+    """Subcommands whose flags are added when the command is parsed, from its module."""
 
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self._unfilled = set(COMMANDS)
 
-def configure_process(args: argparse.Namespace) -> None:
-    """Process-wide settings of command-line runs (see :data:`PROCESS_SETTINGS`)."""
-    configure_jax(getattr(args, "compile_cache", "auto"))
-    if args.command in ("selfplay", "sim2real") or getattr(args, "prior", None):
-        os.environ.setdefault("NCCL_NVLS_ENABLE", "0")
-        import torch
-
-        torch.set_num_threads(1)
-
-
-def configure_jax(compile_cache: str = "auto") -> None:
-    """Process-wide JAX settings for command-line runs (never done at import).
-
-    Args:
-        compile_cache: ``"on"``, ``"off"`` or ``"auto"``: on with an accelerator, where a
-            persistent compilation cache lets a second run of the same command skip the XLA
-            compile (tens of seconds for the contact-rich MJX models), off on the CPU, where
-            XLA:CPU logs machine-feature errors on every cache hit and the C rollout
-            backend compiles little.
-    """
-    import jax
-
-    if compile_cache == "off" or (compile_cache == "auto" and jax.default_backend() == "cpu"):
-        return
-    cache = Path.home() / ".cache" / "sbnc" / "jax"
-    jax.config.update("jax_compilation_cache_dir", str(cache))
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+    def __call__(self, parser, namespace, values, option_string=None):
+        name = values[0]
+        if name in self._unfilled:
+            self._unfilled.discard(name)
+            command = importlib.import_module(COMMANDS[name][0]).COMMAND
+            command.fill(self._name_parser_map[name])
+        super().__call__(parser, namespace, values, option_string)
 
 
 def build_parser() -> argparse.ArgumentParser:
-    """The ``sbnc`` parser with every subcommand."""
-    from learning.cli import add_selfplay_parser
-    from sbnc.experiments.table1 import add_table1_parser
-    from sbnc_cli.plan import add_plan_parser
-    from sim2real.evaluate import add_sim2real_parser
-
+    """The ``sbnc`` parser with every subcommand (each one's flags added when parsed)."""
     parser = OneLineErrorParser(
         prog="sbnc",
         description="Sampling-based predictive control with search-based noise control.",
@@ -98,12 +87,14 @@ def build_parser() -> argparse.ArgumentParser:
         help="persistent JAX compilation cache in ~/.cache/sbnc/jax (auto: on with a GPU)",
     )
     sub = parser.add_subparsers(
-        dest="command", required=True, metavar="COMMAND", parser_class=OneLineErrorParser
+        dest="command",
+        required=True,
+        metavar="COMMAND",
+        parser_class=OneLineErrorParser,
+        action=LazyCommands,
     )
-    add_plan_parser(sub)
-    add_table1_parser(sub)
-    add_selfplay_parser(sub)
-    add_sim2real_parser(sub)
+    for name, (_, help_line) in COMMANDS.items():
+        sub.add_parser(name, help=help_line)
     return parser
 
 
@@ -122,7 +113,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     command = f"sbnc {args.command}"
     try:
         configure_process(args)
-        with count_divergences() as divergences, auto_backend(args):
+        from sbnc.diagnostics import count_divergences
+
+        with count_divergences() as divergences:
             code = args.func(args)
         if divergences.diverged:
             print(f"{command}: {divergences.summary()}", file=sys.stderr)

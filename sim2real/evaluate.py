@@ -16,13 +16,13 @@ knot), pi_SBPC warm-starts from its shifted plan and pi_SBPC+LM from the prior.
 
 from __future__ import annotations
 
-import argparse
-import sys
-import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from sbnc.planners import Planner
 
 POLICIES = ("pi_LM", "pi_SBPC", "pi_SBPC+LM")
 
@@ -56,6 +56,19 @@ class Sim2RealConfig:
     mpc_iterations: int = 5
     seed: int = 1000
     backend: str = "auto"
+
+    def task_name(self) -> str:
+        """The evaluation's task: the one the checkpoint's prior was trained on."""
+        from learning import read_checkpoint
+
+        return read_checkpoint(self.checkpoint)["task"]
+
+    def make_planner(self, task: str) -> Planner:
+        """The SBNC planner the evaluation runs on ``task``: N = ``samples`` if set."""
+        from sbnc.planners import make_planner
+
+        fields = {} if self.samples is None else {"num_samples": self.samples}
+        return make_planner("sbnc", task, **fields)
 
 
 PRESETS: dict[str, Sim2RealConfig] = {
@@ -98,15 +111,14 @@ def evaluate(
     import jax.numpy as jnp
     import numpy as np
 
-    from learning import load_prior, read_checkpoint, warm_start
+    from learning import load_prior, warm_start
     from sbnc.backends import get_backend
     from sbnc.mpc import run_mpc
-    from sbnc.planners import make_planner
     from sbnc.progress import bar as progress_bar
     from sbnc.rollout import open_loop_cost
     from sbnc.tasks import get_task
 
-    task_name = read_checkpoint(config.checkpoint)["task"]
+    task_name = config.task_name()
     task = get_task(task_name)
     prior = load_prior(config.checkpoint, task)
     backend = get_backend(config.backend)
@@ -123,8 +135,7 @@ def evaluate(
     observed = s0
     if config.state_noise:
         observed = jax.vmap(task.state_noise)(jax.random.split(k_noise, m * s), s0)
-    overrides = {} if config.samples is None else {"num_samples": config.samples}
-    planner = make_planner("sbnc", task_name, **overrides)
+    planner = config.make_planner(task_name)
     keys = jax.random.split(k_plan, m * s)
 
     bar = progress_bar(
@@ -294,152 +305,3 @@ def write_outputs(
         },
     )
     return [fig, md_path, csv_path, json_path]
-
-
-def add_sim2real_parser(sub: argparse._SubParsersAction) -> None:
-    """Register ``sbnc sim2real``."""
-    from sbnc.argtypes import SEED_HELP, non_negative_int, nonempty_path, positive_int, seed
-    from sbnc.backends import BACKEND_HELP, BACKEND_NAMES
-
-    p = sub.add_parser(
-        "sim2real",
-        help="evaluate pi_LM, pi_SBPC and pi_SBPC+LM on domain-randomised dynamics (Fig. 6)",
-        description="Plan from held-out states under M domain-randomised models (f_real) "
-        "with the learned prior alone, SBNC alone and SBNC warm-started from the prior; "
-        "write fig6.png, sim2real.md/.csv/.json. A preset fills the defaults; flags "
-        "override it.",
-    )
-    p.add_argument(
-        "--preset",
-        choices=tuple(PRESETS),
-        default=None,
-        help="quick: 2 CPU cores, < 10 min; paper: the GPU run",
-    )
-    p.add_argument(
-        "--checkpoint",
-        type=nonempty_path,
-        default=None,
-        help="prior checkpoint (its task is used)",
-    )
-    p.add_argument("--models", type=positive_int, default=None, help="M f_real models")
-    p.add_argument("--states", type=positive_int, default=None, help="S held-out states")
-    p.add_argument("--iterations", type=positive_int, default=None, help="SBNC iterations")
-    p.add_argument("--samples", type=positive_int, default=None, help="SBNC samples N")
-    p.add_argument(
-        "--mpc-steps", type=non_negative_int, default=None, help="closed-loop steps (0: none)"
-    )
-    p.add_argument(
-        "--mpc-iterations",
-        type=positive_int,
-        default=None,
-        help="SBNC iterations per closed-loop replan",
-    )
-    p.add_argument("--no-randomize", action="store_true", help="f_real = f_sim (a check)")
-    p.add_argument(
-        "--state-noise",
-        action="store_true",
-        help="policies observe states with the task's estimate noise",
-    )
-    p.add_argument(
-        "--seed",
-        type=seed,
-        default=None,
-        help=f"seed of f_real, the held-out states and the planners' keys, {SEED_HELP}",
-    )
-    p.add_argument("--backend", choices=BACKEND_NAMES, default=None, help=BACKEND_HELP)
-    p.add_argument(
-        "--out",
-        type=nonempty_path,
-        default="results/sim2real",
-        help="output folder, locked for the run",
-    )
-    p.set_defaults(func=run_sim2real_command)
-
-
-def run_sim2real_command(args: argparse.Namespace) -> int:
-    """Run ``sbnc sim2real`` from parsed arguments.
-
-    Bad input (the checkpoint, outputs, sizes) is refused before any compute; the output
-    folder is locked for the run.
-    """
-    from learning import read_checkpoint
-    from sbnc.argtypes import with_flags
-    from sbnc.limits import FLOAT, PY_FLOAT, Footprint, check_plan_size
-    from sbnc.outputs import check_outputs, run_folder_lock
-    from sbnc.planners import make_planner
-    from sbnc.provenance import device_description, git_commit
-    from sbnc.tasks import get_task
-
-    config = PRESETS[args.preset] if args.preset else Sim2RealConfig()
-    config = with_flags(
-        config,
-        args,
-        (
-            "checkpoint",
-            "models",
-            "states",
-            "iterations",
-            "samples",
-            "mpc_steps",
-            "mpc_iterations",
-            "seed",
-            "backend",
-        ),
-    )
-    if args.mpc_steps is not None and args.mpc_steps < 0:
-        raise ValueError(f"--mpc-steps must be >= 0, got {args.mpc_steps}")
-    config = replace(
-        config, randomize=not args.no_randomize, state_noise=args.state_noise or config.state_noise
-    )
-    if not Path(config.checkpoint).is_file():
-        raise ValueError(f"checkpoint {config.checkpoint!r} does not exist")
-    out_dir = Path(args.out)
-    check_outputs(folders={"--out": out_dir})
-    task_name = read_checkpoint(config.checkpoint)["task"]
-    task = get_task(task_name)
-    overrides = {} if config.samples is None else {"num_samples": config.samples}
-    planner = make_planner("sbnc", task_name, **overrides)
-    batch, steps = config.models * config.states, config.iterations
-    request = (
-        f"sbnc sim2real --models {config.models} --states {config.states} --iterations "
-        f"{steps} --samples {planner.num_samples}"
-    )
-    # Three policies' cost curves, as arrays and as Python floats for the result files.
-    curves = Footprint(
-        3 * batch * steps * (FLOAT + PY_FLOAT), f"3 policies x {batch} runs x {steps} costs"
-    )
-    check_plan_size(request, task, planner, batch, steps, extra=curves)
-    if config.mpc_steps:
-        check_plan_size(
-            f"{request} --mpc-steps {config.mpc_steps} --mpc-iterations {config.mpc_iterations}",
-            task,
-            planner,
-            batch,
-            config.mpc_iterations,
-            mpc_steps=config.mpc_steps,
-        )
-    argv = getattr(args, "argv", None) or ["sbnc", *sys.argv[1:]]
-    with run_folder_lock(out_dir, "--out", " ".join(argv)):
-        # The commit is read before the run, so it names the code that ran.
-        commit = git_commit()
-        start = time.perf_counter()
-
-        def write(raw: dict[str, Any]) -> list[Path]:
-            meta = {
-                "command": " ".join(argv),
-                "commit": commit,
-                "device": device_description(),
-                "wall_s": time.perf_counter() - start,
-                "complete": bool(raw["closed_loop"]) or not config.mpc_steps,
-            }
-            return write_outputs(out_dir, raw, summarise(raw), meta)
-
-        def write_open_loop(raw: dict[str, Any]) -> None:
-            # An interrupted closed-loop stage still leaves the open-loop figure and table.
-            written = write(raw)
-            print("open loop done; wrote " + ", ".join(str(p) for p in written), flush=True)
-
-        written = write(evaluate(config, on_open_loop=write_open_loop))
-    print((out_dir / "sim2real.md").read_text())
-    print("wrote " + ", ".join(str(p) for p in written))
-    return 0

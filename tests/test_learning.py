@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import os
 import subprocess
@@ -27,11 +26,11 @@ from learning import (
     warm_start,
 )
 from learning.checkpoint import make_checkpoint, save_checkpoint
-from learning.cli import add_selfplay_parser
 from learning.prior import to_torch
 from learning.train import fit, make_optimizer
 from sbnc.planners import PLANNER_NAMES, make_planner
 from sbnc.tasks import get_task
+from sbnc_cli import build_parser
 
 # A run small enough for CI: pendulum, MPPI, a few states and planner iterations.
 TINY = preset(
@@ -263,18 +262,14 @@ def test_damaged_files_raise_checkpoint_errors(full_run, tmp_path):
 
 def test_cli_parses_overrides_and_reports_mismatch(full_run):
     out, _ = full_run
-    parser = argparse.ArgumentParser()
-    add_selfplay_parser(parser.add_subparsers(dest="command"))
-    args = parser.parse_args(["selfplay", "--task", "crane", "--out", str(out), "--resume"])
+    argv = ["selfplay", "--task", "crane", "--out", str(out), "--resume"]
+    args = build_parser().parse_args(argv)
     with pytest.raises(CheckpointMismatchError, match="'pendulum', not 'crane'"):
         args.func(args)
 
 
 def test_importing_learning_loads_no_framework():
-    code = (
-        "import sys, learning, learning.cli; "
-        "print(','.join(m for m in ('torch', 'jax') if m in sys.modules))"
-    )
+    code = "import sys, learning; print(','.join(m for m in ('torch', 'jax') if m in sys.modules))"
     result = subprocess.run(
         [sys.executable, "-c", code],
         capture_output=True,

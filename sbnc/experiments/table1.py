@@ -8,15 +8,16 @@ runs of one planner are one batched, jitted ``plan`` call.
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
-import sys
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from sbnc.planners import Planner
 
 PLANNER_COLUMNS: dict[str, str] = {
     "dial": "DIAL",
@@ -28,6 +29,8 @@ PLANNER_COLUMNS: dict[str, str] = {
 }
 NOMINAL_THETA0 = 0.3
 PAPER_THETAS = (0.075, 0.15, 0.3, 0.6, 1.2)
+PARTIAL = "partial.json"
+"""The finished planners of a sweep in progress, written after each one (``--resume``)."""
 RUN_FIELDS = ("final", "search_final", "history", "configs", "wall_s")
 """The per-planner fields of a sweep's raw numbers (what a resumed sweep keeps)."""
 SEARCH_GAP = 0.01
@@ -55,6 +58,18 @@ class Table1Config:
     samples: int | None = None
     planners: tuple[str, ...] = tuple(PLANNER_COLUMNS)
     backend: str = "auto"
+
+    def make_planner(self, name: str, **overrides: Any) -> Planner:
+        """Planner ``name`` as the sweep runs it: tuned for the task, N = ``samples`` if set.
+
+        Args:
+            name: a planner name.
+            **overrides: constructor fields replacing the tuned ones (and ``samples``).
+        """
+        from sbnc.planners import make_planner
+
+        fields = {} if self.samples is None else {"num_samples": self.samples}
+        return make_planner(name, self.task, **{**fields, **overrides})
 
 
 PRESETS: dict[str, Table1Config] = {
@@ -96,7 +111,6 @@ def run_sweep(
     import numpy as np
 
     from sbnc.backends import get_backend
-    from sbnc.planners import make_planner
     from sbnc.progress import bar as progress_bar
     from sbnc.tasks import get_task
 
@@ -132,9 +146,7 @@ def run_sweep(
                 if field in previous and field not in out:
                     out[field] = previous[field]
             continue
-        fields = {} if config.samples is None else {"num_samples": config.samples}
-        fields.update((overrides or {}).get(name, {}))
-        planner = make_planner(name, config.task, **fields)
+        planner = config.make_planner(name, **(overrides or {}).get(name, {}))
         keys = jax.vmap(lambda s: jax.random.fold_in(jax.random.PRNGKey(s), 0))(
             jnp.tile(jnp.arange(seeds), len(thetas))
         )
@@ -278,159 +290,26 @@ def write_outputs(
     return written
 
 
-def add_table1_parser(sub: argparse._SubParsersAction) -> None:
-    """Register ``sbnc table1``."""
-    from sbnc.argtypes import nonempty_path, positive_float32, positive_int
-    from sbnc.backends import BACKEND_HELP, BACKEND_NAMES
-    from sbnc.planners import PLANNER_NAMES
-    from sbnc.tasks import TASK_NAMES
-
-    p = sub.add_parser(
-        "table1",
-        help="Experiment 1: Table I, Fig. 3 and Fig. 4 (theta0 sweep over every planner)",
-        description="Plan with every planner from the same initial state under a theta0 "
-        "sweep and write table1.md/.csv, fig3.png, fig4_theta.png, fig4_psi.png and "
-        "results.json. A preset fills the defaults; flags override it.",
-    )
-    p.add_argument(
-        "--preset",
-        choices=tuple(PRESETS),
-        default=None,
-        help="quick: crane, 2 CPU cores, < 10 min; paper: the full sweep (GPU)",
-    )
-    p.add_argument("--task", choices=TASK_NAMES, default=None)
-    p.add_argument(
-        "--thetas",
-        nargs="+",
-        type=positive_float32,
-        default=None,
-        help="theta0 sweep (float32 > 0; a repeated value runs once, with a note on stderr)",
-    )
-    p.add_argument("--seeds", type=positive_int, default=None, help="seeds per theta0")
-    p.add_argument("--iterations", type=positive_int, default=None, help="SBPC iterations")
-    p.add_argument("--samples", type=positive_int, default=None, help="samples N")
-    p.add_argument("--planners", nargs="+", choices=PLANNER_NAMES, default=None)
-    p.add_argument("--backend", choices=BACKEND_NAMES, default=None, help=BACKEND_HELP)
-    p.add_argument(
-        "--out",
-        type=nonempty_path,
-        default=None,
-        help="output folder (default results/table1-TASK), locked for the run",
-    )
-    p.add_argument(
-        "--resume",
-        action="store_true",
-        help=f"keep the planners already finished in --out's {PARTIAL} (written after each "
-        "planner) when it was written for the same configuration",
-    )
-    p.set_defaults(func=run_table1_command)
-
-
-PARTIAL = "partial.json"
-"""The finished planners of a sweep in progress, written after each one (``--resume``)."""
-
-
 def _config_json(config: Table1Config) -> dict[str, Any]:
     return json.loads(json.dumps(dataclasses.asdict(config)))
 
 
-def _resumable(partial: Path, config: Table1Config) -> dict[str, Any] | None:
-    """The finished planners in ``partial`` if it was written for ``config``, else None."""
-    if not partial.is_file():
+def write_partial(path: Path, config: Table1Config, raw: dict[str, Any]) -> None:
+    """Write the raw numbers of the planners finished so far, for :func:`read_partial`."""
+    from sbnc.io import write_json
+
+    write_json(path, {"config": _config_json(config), **raw})
+
+
+def read_partial(path: Path, config: Table1Config) -> dict[str, Any] | None:
+    """The finished planners in ``path`` if it was written for ``config``, else None.
+
+    Pass the result as :func:`run_sweep`'s ``done`` to resume an interrupted sweep.
+    """
+    if not path.is_file():
         return None
     try:
-        done = json.loads(partial.read_text())
+        done = json.loads(path.read_text())
     except (OSError, ValueError):
         return None
     return done if done.get("config") == _config_json(config) else None
-
-
-def run_table1_command(args: argparse.Namespace) -> int:
-    """Run ``sbnc table1`` from parsed arguments.
-
-    Bad input (outputs, sizes) is refused before the sweep; the output folder is locked
-    for the run. Returns 1 if every run of some planner ended with a non-finite cost.
-    """
-    import numpy as np
-
-    from sbnc.argtypes import with_flags
-    from sbnc.io import write_json
-    from sbnc.limits import PY_FLOAT, Footprint, check_plan_size
-    from sbnc.outputs import check_outputs, run_folder_lock
-    from sbnc.planners import make_planner
-    from sbnc.provenance import device_description, git_commit
-    from sbnc.tasks import get_task
-
-    config = PRESETS[args.preset] if args.preset else Table1Config()
-    config = with_flags(config, args, ("task", "seeds", "iterations", "samples", "backend"))
-    if args.thetas is not None:
-        # theta0 values equal in float32 (what the planners use) would run twice.
-        unique: dict[float, float] = {}
-        for theta in args.thetas:
-            unique.setdefault(float(np.float32(theta)), theta)
-        merged = list(unique.values())
-        if len(merged) < len(args.thetas):
-            dropped = len(args.thetas) - len(merged)
-            print(
-                f"sbnc table1: note: merged {dropped} repeated --thetas value(s); running "
-                + " ".join(f"{t:g}" for t in merged),
-                file=sys.stderr,
-            )
-        config = replace(config, thetas=tuple(merged))
-    if args.planners is not None:
-        config = replace(config, planners=tuple(dict.fromkeys(args.planners)))
-    out_dir = Path(args.out or f"results/table1-{config.task}")
-    check_outputs(folders={"--out": out_dir})
-    task = get_task(config.task)
-    batch, steps = len(config.thetas) * config.seeds, config.iterations
-    # Every planner's cost histories stay in memory as Python floats for results.json.
-    results = Footprint(
-        len(config.planners) * batch * steps * PY_FLOAT,
-        f"{len(config.planners)} planners x {batch} runs x {steps} costs as Python floats",
-    )
-    for name in config.planners:
-        fields = {} if config.samples is None else {"num_samples": config.samples}
-        planner = make_planner(name, config.task, **fields)
-        request = (
-            f"sbnc table1 --task {config.task} --planners {name} --thetas "
-            f"({len(config.thetas)} values) --seeds {config.seeds} --iterations {steps} "
-            f"--samples {planner.num_samples}"
-        )
-        check_plan_size(request, task, planner, batch, steps, extra=results)
-    argv = getattr(args, "argv", None) or ["sbnc", *sys.argv[1:]]
-    with run_folder_lock(out_dir, "--out", " ".join(argv)):
-        # The commit is read before the run, so it names the code that ran.
-        commit = git_commit()
-        start = time.perf_counter()
-        partial = out_dir / PARTIAL
-        done = _resumable(partial, config) if args.resume else None
-        raw = run_sweep(
-            config,
-            done=done,
-            on_planner=lambda sofar: write_json(partial, {"config": _config_json(config), **sofar}),
-        )
-        meta = {
-            "command": " ".join(argv),
-            "commit": commit,
-            "device": device_description(),
-            "seeds": list(range(config.seeds)),
-            "total_wall_s": time.perf_counter() - start,
-        }
-        rows = summarise(raw, list(config.thetas))
-        written = write_outputs(out_dir, config, raw, rows, meta)
-        partial.unlink(missing_ok=True)
-    print((out_dir / "table1.md").read_text())
-    print("wrote " + ", ".join(str(p) for p in written))
-    failed = [
-        PLANNER_COLUMNS[name]
-        for name, finals in raw["final"].items()
-        if not np.isfinite(np.asarray(finals, dtype=float)).any()
-    ]
-    if failed:
-        print(
-            f"sbnc table1: error: every run of {', '.join(failed)} ended with a non-finite "
-            "cost (see results.json)",
-            file=sys.stderr,
-        )
-        return 1
-    return 0

@@ -1,0 +1,68 @@
+"""argparse types of every command: the core's value checks, with their reasons shown.
+
+argparse shows the message of an ``ArgumentTypeError`` but replaces a ``ValueError``'s by
+a generic ``invalid VALUE``; each type here is a check of :mod:`sbnc.argtypes` whose
+``ValueError`` becomes an ``ArgumentTypeError``, so the one-line error says what is wrong.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import functools
+import re
+from collections.abc import Callable
+from typing import Any, TypeVar
+
+from sbnc import argtypes as checks
+
+T = TypeVar("T")
+
+SEED_HELP = "an integer in [0, 2**32)"
+"""What every command's ``--seed`` help says about its range."""
+
+
+def argument_type(check: Callable[[str], T]) -> Callable[[str], T]:
+    """``check`` as an argparse type: its ``ValueError`` reason becomes the error shown."""
+
+    @functools.wraps(check)
+    def parse(text: str) -> T:
+        try:
+            return check(text)
+        except ValueError as err:
+            raise argparse.ArgumentTypeError(str(err)) from None
+
+    return parse
+
+
+positive_float = argument_type(checks.positive_float)
+non_negative_float = argument_type(checks.non_negative_float)
+positive_float32 = argument_type(checks.positive_float32)
+non_negative_float32 = argument_type(checks.non_negative_float32)
+positive_int = argument_type(checks.positive_int)
+non_negative_int = argument_type(checks.non_negative_int)
+seed = argument_type(checks.seed)
+nonempty_path = argument_type(checks.nonempty_path)
+
+_DEVICE = re.compile(r"cpu|cuda(:\d+)?")
+
+
+@argument_type
+def torch_device(text: str) -> str:
+    """A PyTorch device name, ``cpu``, ``cuda`` or ``cuda:N``.
+
+    Only the form is checked here (parsing loads no torch); whether CUDA is available is
+    the command's check, before it computes.
+    """
+    if not _DEVICE.fullmatch(text):
+        raise ValueError(f"must be cpu, cuda or cuda:N, got {text!r}")
+    return text
+
+
+def with_flags(config: Any, args: argparse.Namespace, fields: tuple[str, ...]) -> Any:
+    """A frozen dataclass ``config`` with each of ``fields`` set from ``args`` where given.
+
+    A flag left at None keeps the preset's (or the class default's) value.
+    """
+    changes = {f: getattr(args, f) for f in fields if getattr(args, f) is not None}
+    return dataclasses.replace(config, **changes)
