@@ -458,3 +458,32 @@ def test_progress_in_a_log_has_no_cursor_codes(tmp_path):
         [sys.executable, "-m", "sbnc_cli", *argv], capture_output=True, cwd=tmp_path, check=True
     )
     assert b"\x1b[" not in result.stderr and b"\r" not in result.stderr, result.stderr
+
+
+# ---------------------------------------------------------------------------
+# The command line's start: --version and --help load no framework.
+# ---------------------------------------------------------------------------
+
+LOADED_AFTER = """\
+import runpy, sys
+sys.argv = ["sbnc", *sys.argv[1:]]
+try:
+    runpy.run_module("sbnc_cli", run_name="__main__")
+except SystemExit as exit:
+    assert exit.code == 0, exit.code
+print("loaded:", ",".join(m for m in ("jax", "jaxlib", "torch", "mujoco") if m in sys.modules))
+"""
+"""Runs ``sbnc ARGS`` and prints which frameworks it imported."""
+
+
+@pytest.mark.parametrize(("flag", "shows"), [("--version", "sbnc 0."), ("--help", "sim2real")])
+def test_version_and_help_import_no_framework(flag, shows):
+    import subprocess
+    import sys
+
+    result = subprocess.run(
+        [sys.executable, "-c", LOADED_AFTER, flag], capture_output=True, text=True, check=True
+    )
+    *output, loaded = result.stdout.splitlines()
+    assert shows in "\n".join(output)
+    assert loaded == "loaded: ", loaded
