@@ -487,3 +487,47 @@ def test_version_and_help_import_no_framework(flag, shows):
     *output, loaded = result.stdout.splitlines()
     assert shows in "\n".join(output)
     assert loaded == "loaded: ", loaded
+
+
+# ---------------------------------------------------------------------------
+# An environment JAX cannot start with: one line and exit 2, not a traceback or an abort.
+# ---------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("variable", "value", "needles"),
+    [
+        ("JAX_PLATFORMS", "gpu", ["JAX_PLATFORMS=gpu", "Unable to initialize backend"]),
+        ("JAX_PLATFORMS", "cuda", ["JAX_PLATFORMS=cuda", "none of its platforms"]),
+        ("XLA_FLAGS", "--nonsense", ["XLA_FLAGS", "Unknown flag", "--nonsense"]),
+    ],
+)
+def test_an_environment_jax_cannot_start_with_exits_2(variable, value, needles, tmp_path):
+    import subprocess
+    import sys
+
+    import jax
+
+    if variable == "JAX_PLATFORMS" and jax.default_backend() != "cpu":
+        pytest.skip("this machine has a GPU")
+    result = subprocess.run(
+        [sys.executable, "-m", "sbnc_cli", *TINY_PLAN, "--json", "out.json"],
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
+        env={**os.environ, variable: value},
+    )
+    assert_one_line_error(result.returncode, result.stderr, "sbnc plan: error:", *needles)
+    assert not (tmp_path / "out.json").exists()
+
+
+def test_xla_flags_with_a_value_xla_cannot_read_exit_2(monkeypatch, capsys, no_compute):
+    monkeypatch.setenv("XLA_FLAGS", "--xla_force_host_platform_device_count=many")
+    code, _, err = run(TINY_PLAN, capsys)
+    assert_one_line_error(code, err, "XLA_FLAGS", "value many", "device_count")
+
+
+def test_xla_flags_xla_knows_are_accepted(monkeypatch, capsys):
+    monkeypatch.setenv("XLA_FLAGS", "--xla_force_host_platform_device_count=1")
+    code, _, err = run(TINY_PLAN, capsys)
+    assert code == 0, err
