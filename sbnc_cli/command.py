@@ -6,6 +6,7 @@ import argparse
 import contextlib
 import sys
 import time
+from abc import ABC, abstractmethod
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -61,7 +62,7 @@ class Run:
         }
 
 
-class Command(Generic[ConfigT]):
+class Command(ABC, Generic[ConfigT]):
     """One ``sbnc`` subcommand; calling it with the parsed arguments runs it.
 
     Every command runs the same steps (:meth:`__call__`):
@@ -80,29 +81,29 @@ class Command(Generic[ConfigT]):
     name: ClassVar[str]
     description: ClassVar[str]
 
+    @abstractmethod
     def add_arguments(self, parser: argparse.ArgumentParser) -> None:
         """Add the command's flags to ``parser``."""
-        raise NotImplementedError
 
+    @abstractmethod
     def config(self, args: argparse.Namespace) -> ConfigT:
         """The run's configuration from the preset and the flags."""
-        raise NotImplementedError
 
+    @abstractmethod
     def outputs(self, args: argparse.Namespace, config: ConfigT) -> Outputs:
         """The files and the run folder the run writes."""
-        raise NotImplementedError
 
+    @abstractmethod
     def check(self, args: argparse.Namespace, config: ConfigT) -> None:
         """Refuse a run that cannot fit this machine (``ValueError``)."""
-        raise NotImplementedError
 
+    @abstractmethod
     def shape(self, config: ConfigT) -> Shape:
         """The shape of the run's planning calls, for ``--backend auto``."""
-        raise NotImplementedError
 
+    @abstractmethod
     def execute(self, args: argparse.Namespace, config: ConfigT, run: Run) -> int:
         """Compute, write and report; returns the exit code."""
-        raise NotImplementedError
 
     def fill(self, parser: argparse.ArgumentParser) -> None:
         """Make ``parser`` this command's: its description, flags and runner."""
@@ -111,6 +112,7 @@ class Command(Generic[ConfigT]):
         parser.set_defaults(func=self)
 
     def __call__(self, args: argparse.Namespace) -> int:
+        """Run the command from parsed arguments (the steps above); returns the exit code."""
         from sbnc.outputs import check_outputs, run_folder_lock
         from sbnc.provenance import git_commit
 
