@@ -26,14 +26,31 @@ def configure_process(args: argparse.Namespace) -> None:
     """Process-wide settings of command-line runs (see :data:`PROCESS_SETTINGS`).
 
     Raises:
-        ValueError: for an ``XLA_FLAGS`` or ``JAX_PLATFORMS`` that JAX cannot start with.
+        ValueError: for an ``XLA_FLAGS`` or ``JAX_PLATFORMS`` that JAX cannot start with,
+            or an ``MPLBACKEND`` that matplotlib refuses.
     """
+    check_matplotlib_backend()
     configure_jax(getattr(args, "compile_cache", "auto"))
     if args.command in ("selfplay", "sim2real") or getattr(args, "prior", None):
         os.environ.setdefault("NCCL_NVLS_ENABLE", "0")
         import torch
 
         torch.set_num_threads(1)
+
+
+def check_matplotlib_backend() -> None:
+    """Refuse an ``MPLBACKEND`` that matplotlib rejects, before a run that would plot.
+
+    matplotlib reads the variable when it is first imported, which a command does only
+    when it draws, after its compute; the figures themselves need no backend.
+    """
+    if "MPLBACKEND" not in os.environ:
+        return
+    try:
+        import matplotlib  # noqa: F401
+    except ValueError as err:
+        reason = str(err).split(";")[0].removeprefix("Key backend: ")
+        raise ValueError(f"MPLBACKEND: {reason}; unset it or name a backend such as agg") from None
 
 
 def configure_jax(compile_cache: str = "auto") -> None:

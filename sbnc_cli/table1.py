@@ -61,7 +61,8 @@ class Table1(Command["Table1Config"]):
             "--resume",
             action="store_true",
             help=f"keep the planners already finished in --out's {PARTIAL} (written after each "
-            "planner) when it was written for the same configuration",
+            "planner); a file that was written for another configuration, or is damaged, is "
+            "refused before the sweep",
         )
 
     def config(self, args: argparse.Namespace) -> Table1Config:
@@ -91,7 +92,13 @@ class Table1(Command["Table1Config"]):
         return config
 
     def outputs(self, args: argparse.Namespace, config: Table1Config) -> Outputs:
-        return Outputs(folder=("--out", _out_dir(args, config)))
+        from sbnc.experiments.table1 import PARTIAL, RESULT_FILES
+
+        out_dir = _out_dir(args, config)
+        # Every file the run will write, so that one it cannot (a folder in its place, a
+        # full disk) is found before the sweep, not after it.
+        files = {f"--out's {name}": out_dir / name for name in (*RESULT_FILES, PARTIAL)}
+        return Outputs(files=files, folder=("--out", out_dir))
 
     def check(self, args: argparse.Namespace, config: Table1Config) -> None:
         from sbnc.limits import PY_FLOAT, Footprint, check_plan_size

@@ -7,7 +7,7 @@ import math
 
 import pytest
 
-from sbnc.experiments.resume import ResumeError, read_partial
+from sbnc.experiments.resume import ResumeError, check_partial
 
 CONFIG = {"task": "pendulum", "thetas": [0.3], "seeds": 1, "iterations": 2}
 SWEEP = dict(config_json=CONFIG, planners=("mppi", "dial"), thetas=1, seeds=1, iterations=2)
@@ -28,11 +28,11 @@ def good() -> dict:
 def read(tmp_path, payload=None, text=None):
     path = tmp_path / "partial.json"
     path.write_text(text if text is not None else json.dumps(payload))
-    return read_partial(path, **SWEEP)
+    return check_partial(path, **SWEEP)
 
 
 def test_a_sound_file_is_kept_and_a_missing_one_is_none(tmp_path):
-    assert read_partial(tmp_path / "partial.json", **SWEEP) is None
+    assert check_partial(tmp_path / "partial.json", **SWEEP) is None
     assert read(tmp_path, good())["final"] == {"mppi": [[1.5]]}
 
 
@@ -92,4 +92,4 @@ def test_a_damaged_file_is_one_line_naming_file_and_fault(tmp_path, payload, tex
 def test_a_folder_in_its_place_is_refused(tmp_path):
     (tmp_path / "partial.json").mkdir()
     with pytest.raises(ResumeError, match="is not a file"):
-        read_partial(tmp_path / "partial.json", **SWEEP)
+        check_partial(tmp_path / "partial.json", **SWEEP)

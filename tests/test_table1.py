@@ -247,3 +247,77 @@ def test_table1_resume_keeps_finished_planners(tmp_path, capsys):
     write_json(out / PARTIAL, {"config": _config_json(config), **first})
     assert main(argv) == 0
     assert json.loads((out / "results.json").read_text())["wall_s"]["mppi"] != 12345.0
+
+
+SMALL = ["--task", "pendulum", "--thetas", "0.3", "--seeds", "1", "--iterations", "2"]
+SMALL += ["--samples", "4", "--planners", "mppi", "ps"]
+
+
+def _partial(out, **changes):
+    import dataclasses
+
+    from sbnc.experiments.table1 import PARTIAL, Table1Config, run_sweep, write_partial
+
+    config = Table1Config(
+        task="pendulum", thetas=(0.3,), seeds=1, iterations=2, samples=4, planners=("mppi", "ps")
+    )
+    raw = run_sweep(dataclasses.replace(config, planners=("mppi",)), progress=False)
+    for field, value in changes.items():
+        raw[field] = {**raw[field], "mppi": value}
+    write_partial(out / PARTIAL, config, raw)
+    return out / PARTIAL
+
+
+def test_a_resumed_sweep_with_a_diverged_run_reports_it_instead_of_crashing(tmp_path, capsys):
+    out = tmp_path / "t1"
+    partial = _partial(out, final=[[float("nan")]])
+    assert '"final": {\n    "mppi": [\n      [\n        null' in partial.read_text()
+    # Its only run diverged: the sweep finishes, keeps it non-finite and says so (exit 1).
+    assert main(["table1", *SMALL, "--out", str(out), "--resume"]) == 1
+    assert "every run of MPPI ended with a non-finite cost" in capsys.readouterr().err
+    results = json.loads((out / "results.json").read_text())
+    assert results["final"]["mppi"] == [[None]] and results["final"]["ps"][0][0] is not None
+    assert not partial.exists()
+
+
+@pytest.mark.parametrize(
+    ("change", "fault"),
+    [
+        ({"final": [[1.0], [2.0], [3.0]]}, "final of planner 'mppi': has 3 entries"),
+        ({"history": [[[1.0]]]}, "history of planner 'mppi'"),
+        ({"final": [["abc"]]}, "'abc' is not a cost"),
+    ],
+)
+def test_an_untrustworthy_partial_exits_2_before_compute(tmp_path, capsys, change, fault):
+    out = tmp_path / "t1"
+    partial = _partial(out, **change)
+    before = partial.read_text()
+    from sbnc.experiments import table1
+
+    def forbidden(*args, **kwargs):
+        raise AssertionError("swept before refusing the partial file")
+
+    orig, table1.run_sweep = table1.run_sweep, forbidden
+    try:
+        code = main(["table1", *SMALL, "--out", str(out), "--resume"])
+    finally:
+        table1.run_sweep = orig
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1, err
+    assert "partial.json" in err[0] and fault in err[0], err[0]
+    assert partial.read_text() == before, "the refused file is left as it was"
+
+
+def test_a_folder_where_a_result_file_goes_exits_2_before_compute(tmp_path, capsys):
+    from sbnc.experiments import table1
+
+    for name in ("partial.json", "results.json", "fig3.png"):
+        out = tmp_path / name.replace(".", "_")
+        (out / name).mkdir(parents=True)
+        orig, table1.run_sweep = table1.run_sweep, lambda *a, **k: pytest.fail("swept")
+        try:
+            code = main(["table1", *SMALL, "--out", str(out)])
+        finally:
+            table1.run_sweep = orig
+        err = capsys.readouterr().err
+        assert code == 2 and name in err and "is a folder" in err, err

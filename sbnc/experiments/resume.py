@@ -50,7 +50,7 @@ def _grid(value: Any, shape: Sequence[int]) -> list:
     return [_grid(v, shape[1:]) for v in value]
 
 
-def read_partial(
+def check_partial(
     path: str | Path,
     config_json: dict[str, Any],
     planners: Sequence[str],

@@ -31,6 +31,15 @@ NOMINAL_THETA0 = 0.3
 PAPER_THETAS = (0.075, 0.15, 0.3, 0.6, 1.2)
 PARTIAL = "partial.json"
 """The finished planners of a sweep in progress, written after each one (``--resume``)."""
+RESULT_FILES = (
+    "results.json",
+    "table1.md",
+    "table1.csv",
+    "fig3.png",
+    "fig4_theta.png",
+    "fig4_psi.png",
+)
+"""What a finished sweep writes in its folder (fig4 only when SBNC runs), results.json first."""
 RUN_FIELDS = ("final", "search_final", "history", "configs", "wall_s")
 """The per-planner fields of a sweep's raw numbers (what a resumed sweep keeps)."""
 SEARCH_GAP = 0.01
@@ -226,7 +235,11 @@ def write_outputs(
     rows: list[dict[str, Any]],
     meta: dict[str, Any],
 ) -> list[Path]:
-    """Write table1.md/.csv, fig3.png, fig4_theta.png, fig4_psi.png and results.json."""
+    """Write results.json, then table1.md/.csv, fig3.png, fig4_theta.png and fig4_psi.png.
+
+    results.json holds every number the others show, so it is written first: a run that
+    fails later (a full disk) keeps its results, and the rest can be drawn from them.
+    """
     import numpy as np
 
     from sbnc.io import write_csv, write_json, write_text
@@ -234,7 +247,9 @@ def write_outputs(
 
     out_dir.mkdir(parents=True, exist_ok=True)
     cols = [PLANNER_COLUMNS[n] for n in raw["final"]]
-    written = []
+    results = out_dir / "results.json"
+    write_json(results, {**meta, "config": {**config.__dict__}, "table": rows, **raw})
+    written = [results]
 
     csv_path = out_dir / "table1.csv"
     extra = [f"{c}_{k}" for k in ("std", "search", "gap") for c in cols]
@@ -283,10 +298,6 @@ def write_outputs(
             path = out_dir / f"fig4_{param}.png"
             plot_search_trace(raw["trace"], path, params=(param,))
             written.append(path)
-
-    results = out_dir / "results.json"
-    write_json(results, {**meta, "config": {**config.__dict__}, "table": rows, **raw})
-    written.append(results)
     return written
 
 
@@ -302,14 +313,21 @@ def write_partial(path: Path, config: Table1Config, raw: dict[str, Any]) -> None
 
 
 def read_partial(path: Path, config: Table1Config) -> dict[str, Any] | None:
-    """The finished planners in ``path`` if it was written for ``config``, else None.
+    """The finished planners in ``path``, checked against ``config``; None if absent.
 
     Pass the result as :func:`run_sweep`'s ``done`` to resume an interrupted sweep.
+
+    Raises:
+        sbnc.experiments.resume.ResumeError: one line naming the file and its fault, for
+            a file that cannot be trusted (see :func:`sbnc.experiments.resume.check_partial`).
     """
-    if not path.is_file():
-        return None
-    try:
-        done = json.loads(path.read_text())
-    except (OSError, ValueError):
-        return None
-    return done if done.get("config") == _config_json(config) else None
+    from sbnc.experiments.resume import check_partial
+
+    return check_partial(
+        path,
+        _config_json(config),
+        config.planners,
+        len(config.thetas),
+        config.seeds,
+        config.iterations,
+    )
