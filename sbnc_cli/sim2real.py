@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -155,8 +156,15 @@ class Sim2Real(Command["Sim2RealConfig"]):
 
         def write_open_loop(raw: dict[str, Any]) -> None:
             # An interrupted closed-loop stage still leaves the open-loop figure and table.
-            written = write(raw)
-            print("open loop done; wrote " + ", ".join(str(p) for p in written), flush=True)
+            write(raw)
+            if config.mpc_steps:
+                # Progress, on stderr: the one "wrote" line (stdout) comes at the end.
+                print(
+                    f"sbnc sim2real: open loop done, closed loop next; its results so far are "
+                    f"in {out_dir}",
+                    file=sys.stderr,
+                    flush=True,
+                )
 
         written = write(evaluate.evaluate(config, on_open_loop=write_open_loop))
         print((out_dir / "sim2real.md").read_text())

@@ -32,7 +32,7 @@ def checkpoint(tmp_path_factory):
     return path
 
 
-def test_sim2real_quick_path_writes_every_file(checkpoint, tmp_path):
+def test_sim2real_quick_path_writes_every_file(checkpoint, tmp_path, capsys):
     out = tmp_path / "s2r"
     code = main(
         [
@@ -56,6 +56,10 @@ def test_sim2real_quick_path_writes_every_file(checkpoint, tmp_path):
         ]
     )
     assert code == 0
+    printed = capsys.readouterr()
+    # One "wrote" line, at the end; the open loop's hand-over is progress on stderr.
+    assert printed.out.count("wrote ") == 1 and "wrote " not in printed.err
+    assert "open loop done, closed loop next" in printed.err
     for name in ("fig6.png", "sim2real.md", "sim2real.csv", "sim2real.json"):
         assert (out / name).is_file(), name
     assert (out / "fig6.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
