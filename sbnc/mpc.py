@@ -19,22 +19,38 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from functools import partial
-from typing import TYPE_CHECKING, Any, NamedTuple
+from typing import Any, NamedTuple, Protocol
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from sbnc.backends import default_backend
+from sbnc.backends.base import Backend
 from sbnc.progress import bar
 from sbnc.tasks.base import ModelParams, SimState, Task
-
-if TYPE_CHECKING:
-    from sbnc.planners.base import Planner
+from sbnc.validation import check_int
 
 Array = jax.Array
 Observe = Callable[[int, SimState], SimState]
 WarmStart = Callable[[int, SimState, Array], Array]
+
+
+class Planner(Protocol):
+    """What the loop needs of a planner (:class:`sbnc.planners.base.Planner` is one).
+
+    Typed structurally so that this module does not import the planners, which call it.
+    """
+
+    name: str
+
+    def init(self, task: Task, x0: Array | None, key: Array, **kwargs: Any) -> Any:
+        """The planner state of a replan (see ``Planner.init``)."""
+        ...
+
+    def step(self, state: Any) -> Any:
+        """One SBPC iteration."""
+        ...
 
 
 class MPCResult(NamedTuple):
@@ -69,7 +85,7 @@ def shift(plan: Array) -> Array:
 def control_step(
     planner: Planner,
     task: Task,
-    backend: Any,
+    backend: Backend,
     iterations: int,
     params: ModelParams,
     real_params: ModelParams,
@@ -120,7 +136,7 @@ def control_steps(
 
 
 def final_readings(
-    task: Task, backend: Any, params: ModelParams, state: SimState
+    task: Task, backend: Backend, params: ModelParams, state: SimState
 ) -> tuple[Array, Array]:
     """(goal error, terminal cost) of each state of a batch, read at the state itself.
 
@@ -151,7 +167,7 @@ def run_mpc(
     x0: Array | None = None,
     params: ModelParams | None = None,
     real_params: ModelParams | None = None,
-    backend: Any = None,
+    backend: Backend | None = None,
     observe: Observe | None = None,
     warm_start: WarmStart | None = None,
     progress: bool | str = False,
@@ -178,10 +194,8 @@ def run_mpc(
     Returns:
         The episodes, with batch axis B.
     """
-    if not (isinstance(steps, int) and steps >= 1):
-        raise ValueError(f"steps must be an integer >= 1, got {steps!r}")
-    if not (isinstance(iterations, int) and iterations >= 0):
-        raise ValueError(f"iterations must be an integer >= 0, got {iterations!r}")
+    check_int("steps", steps, 1)
+    check_int("iterations", iterations, 0)
     batch = s0.qpos.shape[0]
 
     def per_state(tree: Any) -> Any:

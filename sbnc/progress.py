@@ -9,6 +9,7 @@ one at the end, for the outermost open bar only; a bar opened inside it counts s
 
 from __future__ import annotations
 
+import itertools
 import sys
 from collections.abc import Iterable
 from typing import Any, TextIO
@@ -94,3 +95,38 @@ def bar(iterable: Iterable | None = None, **kwargs: Any) -> Any:
     )
     _open_in_log += 1
     return _LogBar(iterable, **kwargs)
+
+
+_PLAN_BARS: dict[int, Any] = {}
+"""Open progress bars of running jitted loops, by id: the loop carries the id as a traced
+argument, so opening a new bar needs no recompilation."""
+_PLAN_BAR_IDS = itertools.count(1)
+
+
+class plan_bar:  # noqa: N801 - used as a context manager, like contextlib's
+    """A :func:`bar` that a jitted loop advances through :func:`advance_plan_bar`.
+
+    Entering gives the bar's id (0 when ``enabled`` is false: no bar), which the loop
+    passes to its host callback.
+    """
+
+    def __init__(self, total: int, label: str, enabled: bool) -> None:
+        self.id = next(_PLAN_BAR_IDS) if enabled else 0
+        if enabled:
+            _PLAN_BARS[self.id] = bar(total=total, desc=label, leave=False)
+
+    def __enter__(self) -> int:
+        return self.id
+
+    def __exit__(self, *exc: Any) -> None:
+        opened = _PLAN_BARS.pop(self.id, None)
+        if opened is not None:
+            opened.close()
+
+
+def advance_plan_bar(bar_id: Any, iteration: Any) -> None:
+    """Host callback: bar ``bar_id`` has finished iteration ``iteration`` (0-based)."""
+    opened = _PLAN_BARS.get(int(bar_id))
+    # Sharded runs call back once per device: set the count instead of adding to it.
+    if opened is not None and int(iteration) + 1 > opened.n:
+        opened.update(int(iteration) + 1 - opened.n)

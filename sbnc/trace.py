@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 
 from sbnc.io import write_atomic, write_json
-from sbnc.planners.base import PlannerState
+from sbnc.planners.state import PlannerState
 
 
 def _finite_or_none(value: float) -> float | None:

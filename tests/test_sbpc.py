@@ -12,10 +12,10 @@ import pytest
 
 from sbnc.noise import covariance, noise_std
 from sbnc.planners import PLANNER_NAMES, make_planner
-from sbnc.planners.base import masked_softmax, mppi_weights
 from sbnc.planners.dial import DIAL
 from sbnc.planners.mbd import MBD
 from sbnc.planners.mppi import MPPI
+from sbnc.planners.sbpc import masked_softmax, mppi_weights
 from sbnc.tasks.base import Trajectory
 
 BASELINES = ("mppi", "dial", "mbd", "ps")
@@ -94,7 +94,7 @@ def test_estimator_matches_smoothed_quadratic_gradient():
     For a quadratic J, pi ~ N(c, lambda A^-1), so pi~ = N(c, lambda A^-1 + Sigma) and
     Sigma grad log pi~(x) = -Sigma (lambda A^-1 + Sigma)^-1 (x - c), coordinate-wise here.
     """
-    from sbnc.planners.base import PlannerState
+    from sbnc.planners.state import PlannerState
 
     a = np.array([2.0, 0.5, 1.0])
     c = np.array([0.3, -0.2, 0.1])

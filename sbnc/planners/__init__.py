@@ -6,8 +6,10 @@ import dataclasses
 import importlib
 from typing import Any
 
-from sbnc.planners.base import MPCResult, Planner, PlannerState, PlanResult
+from sbnc.mpc import MPCResult
+from sbnc.planners.base import Planner
 from sbnc.planners.defaults import tuned_settings
+from sbnc.planners.state import PlannerState, PlanResult
 
 _REGISTRY: dict[str, str] = {
     "mppi": "sbnc.planners.mppi:MPPI",

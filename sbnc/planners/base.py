@@ -1,8 +1,9 @@
-"""The shared SBPC machinery: planner state, the one step template, and the plan loop.
+"""The planner interface: configuration, the one step template, and the plan loop.
 
 Every planner is a frozen dataclass (its configuration). ``init(task, x0, key, ...)``
-returns a :class:`PlannerState`; ``step(state)`` is one SBPC iteration and is the same
-template for every planner (Hydrax's ``optimize``, kept functional)::
+returns a :class:`~sbnc.planners.state.PlannerState`; ``step(state)`` is one SBPC
+iteration and is the same template for every planner (Hydrax's ``optimize``, kept
+functional)::
 
     proposal = propose(state)                  # where to sample from, with which noise
     candidates, costs = evaluate_candidates(…) # sample -> clip -> roll out, in one call
@@ -12,17 +13,17 @@ template for every planner (Hydrax's ``optimize``, kept functional)::
 A planner overrides ``sampling_std`` and ``update`` (SBNC, whose step is a search, also
 ``propose`` and ``init_aux``). ``plan`` runs the steps for a batch of initial states in
 one jitted call; budgets are counted in SBPC iterations and simulation steps, so methods
-are compared at equal cost.
+are compared at equal cost. The shared pieces of the step live in
+:mod:`sbnc.planners.sbpc`, the state types in :mod:`sbnc.planners.state`.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import itertools
 from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import partial
-from typing import Any, Generic, NamedTuple, TypeVar, final
+from typing import Any, ClassVar, final
 
 import jax
 import jax.numpy as jnp
@@ -30,228 +31,29 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from sbnc.backends import default_backend
+from sbnc.backends.base import Backend
 from sbnc.mpc import MPCResult, run_mpc
-from sbnc.progress import bar
+from sbnc.planners.sbpc import evaluate_candidates, record
+from sbnc.planners.state import PlannerState, PlanResult, Proposal
+from sbnc.progress import advance_plan_bar, plan_bar
 from sbnc.rollout import plan_costs
 from sbnc.tasks.base import ModelParams, SimState, Task
+from sbnc.validation import check_int, check_positive
 
 Array = jax.Array
-AuxT = TypeVar("AuxT")
-"""A planner's own state between iterations (SBNC: its search tree; others: None)."""
-
-
-@partial(
-    jax.tree_util.register_dataclass,
-    data_fields=[
-        "s0",
-        "params",
-        "x",
-        "key",
-        "noise_level",
-        "iteration",
-        "best_x",
-        "best_cost",
-        "evaluations",
-        "aux",
-    ],
-    meta_fields=["task", "backend", "budget"],
-)
-@dataclass
-class PlannerState(Generic[AuxT]):
-    """Everything a planner needs between iterations (a pytree; task, backend, budget static).
-
-    Attributes:
-        s0: the initial state being planned from.
-        params: model parameters the rollouts use (f_sim or an f_real draw).
-        x: the current iterate, control knots of shape (K, m).
-        key: PRNG key for the next iteration.
-        noise_level: the (initial) noise level in use; the planner's configured value
-            unless ``init``/``plan`` overrode it (a traced value, so a sweep over noise
-            levels compiles once).
-        iteration: SBPC iterations done; with ``budget`` it is where annealing
-            schedules (DIAL, MBD) stand.
-        best_x: the lowest-cost sequence evaluated so far.
-        best_cost: its cost-to-go J(s0, best_x) (inf before the first iteration).
-        evaluations: simulation steps spent (the dynamics-evaluation budget).
-        aux: the planner's own typed state (SBNC: :class:`sbnc.planners.sbnc.SearchState`),
-            or None.
-        task: the task (static).
-        backend: the rollout backend (static).
-        budget: the SBPC iterations this run is given (static): schedules anneal over it
-            and SBNC sizes its tree for it.
-    """
-
-    s0: SimState
-    params: ModelParams
-    x: Array
-    key: Array
-    noise_level: Array
-    iteration: Array
-    best_x: Array
-    best_cost: Array
-    evaluations: Array
-    aux: AuxT
-    task: Task
-    backend: Any
-    budget: int
-
-
-class Proposal(NamedTuple):
-    """Where one SBPC step samples: the sequence it perturbs, the noise and the keys.
-
-    Attributes:
-        x: the sequence the N perturbations are drawn around (candidate 0).
-        std: per-knot noise standard deviation, broadcastable to (K, m).
-        noise_key: key of this step's perturbations.
-        next_key: the key the state carries to the next step.
-        context: anything ``update`` needs from the proposal (SBNC: the selected node).
-    """
-
-    x: Array
-    std: Array
-    noise_key: Array
-    next_key: Array
-    context: Any = None
-
-
-class PlanResult(NamedTuple):
-    """The outcome of planning a batch of initial states.
-
-    ``cost`` is what to report: the cost of the returned plan, re-simulated alone
-    (:func:`sbnc.rollout.plan_costs`). ``search_cost`` and ``cost_history`` are the search's
-    own scores, read inside batches of N + 1 sequences; on MJX they can differ from it.
-
-    Attributes:
-        best_x: best control knots per state, (B, K, m).
-        cost: cost-to-go of ``best_x``, re-simulated as a batch of one, (B,).
-        search_cost: the search's own best cost-to-go (the cost ``best_x`` had when it
-            was found), (B,).
-        cost_history: the search's best cost-to-go after each iteration, (B, T).
-        dynamics_evaluations: simulation steps spent per state, (B,).
-        iterations: SBPC iterations done per state (T).
-        final: the final planner states (batched), e.g. to read the SBNC tree.
-    """
-
-    best_x: Array
-    cost: Array
-    search_cost: Array
-    cost_history: Array
-    dynamics_evaluations: Array
-    iterations: int
-    final: PlannerState
-
-
-# ---------------------------------------------------------------------------
-# The pieces of eq. (2)-(3) every planner shares
-# ---------------------------------------------------------------------------
-
-
-def evaluate_candidates(
-    state: PlannerState, x: Array, std: Array, key: Array, num_samples: int
-) -> tuple[Array, Array]:
-    """Perturb ``x`` and roll out the perturbed sequences and ``x`` itself.
-
-    Args:
-        state: the planner state (its task, backend, s0 and params are used).
-        x: the sequence to perturb, (K, m).
-        std: noise standard deviation, broadcastable to (N, K, m): per knot, or per
-            sample and knot (SBNC's batched expansion gives each child its own).
-        key: PRNG key for the perturbations.
-        num_samples: N.
-
-    Returns:
-        ``(candidates, costs)``: the clipped sequences, (N + 1, K, m) with ``x`` first,
-        and their cost-to-go, (N + 1,), non-finite costs replaced by +inf.
-    """
-    task = state.task
-    eps = jax.random.normal(key, (num_samples, *x.shape), x.dtype)
-    samples = task.clip_controls(x + std * eps)
-    candidates = jnp.concatenate([x[None], samples], axis=0)
-    traj = state.backend.rollout(task, state.params, state.s0, task.knots_to_controls(candidates))
-    costs = jax.vmap(task.trajectory_cost)(traj)
-    return candidates, jnp.where(jnp.isfinite(costs), costs, jnp.inf)
-
-
-def masked_softmax(logits: Array) -> Array:
-    """Softmax in which non-finite logits get exactly zero weight.
-
-    If no logit is finite the weights are all zero, so a weighted mean falls back to
-    whatever the caller adds for that case (see :func:`weighted_mean`).
-    """
-    finite = jnp.isfinite(logits)
-    shifted = jnp.where(finite, logits - jnp.max(jnp.where(finite, logits, -jnp.inf)), -jnp.inf)
-    unnorm = jnp.where(finite, jnp.exp(shifted), 0.0)
-    return unnorm / jnp.maximum(jnp.sum(unnorm), jnp.finfo(unnorm.dtype).tiny)
-
-
-def weighted_mean(weights: Array, sequences: Array, fallback: Array) -> Array:
-    """sum_i w_i x_i, or ``fallback`` when every weight is zero (all costs non-finite)."""
-    mean = jnp.tensordot(weights, sequences, axes=1)
-    return jnp.where(jnp.sum(weights) > 0, mean, fallback)
-
-
-def mppi_weights(costs: Array, temperature: float) -> Array:
-    """w_i = softmax(-(J_i - min J) / lambda); +inf costs get zero weight.
-
-    The paper's eq. (3) writes e^{J}; cost is minimised, so the exponent is -J / lambda.
-    """
-    return masked_softmax(-costs / temperature)
-
-
-def standardized_weights(costs: Array, temperature: float) -> Array:
-    """MBD's weights: softmax of the rewards r = -J standardised over the finite ones.
-
-    l_n = (r_n - mean r) / (std r * tau), so the weights do not depend on the cost's scale;
-    non-finite costs get zero weight.
-    """
-    rewards = -costs
-    finite = jnp.isfinite(rewards)
-    count = jnp.maximum(jnp.sum(finite), 1)
-    mean = jnp.sum(jnp.where(finite, rewards, 0.0)) / count
-    var = jnp.sum(jnp.where(finite, (rewards - mean) ** 2, 0.0)) / count
-    logits = (rewards - mean) / (jnp.maximum(jnp.sqrt(var), 1e-4) * temperature)
-    return masked_softmax(logits)
-
-
-def mppi_mean(proposal: Proposal, candidates: Array, costs: Array, temperature: float) -> Array:
-    """Eq. (2)-(3): x <- x + sum_i w_i y_i, the MPPI weighted mean of the perturbations.
-
-    With step size eta = Sigma the score estimate of eq. (3) turns eq. (2) into this
-    weighted mean; samples are clipped before they are weighted, and an all-non-finite
-    draw keeps the proposal's sequence.
-    """
-    weights = mppi_weights(costs[1:], temperature)
-    return weighted_mean(weights, candidates[1:], proposal.x)
-
-
-def record(
-    state: PlannerState, x_new: Array, candidates: Array, costs: Array, key: Array, aux: Any
-) -> PlannerState:
-    """Advance the state after one SBPC iteration: new iterate, best-so-far and budget."""
-    i = jnp.argmin(costs)
-    better = costs[i] < state.best_cost
-    return dataclasses.replace(
-        state,
-        x=x_new,
-        key=key,
-        iteration=state.iteration + 1,
-        best_x=jnp.where(better, candidates[i], state.best_x),
-        best_cost=jnp.where(better, costs[i], state.best_cost),
-        evaluations=state.evaluations + candidates.shape[0] * state.task.horizon_steps,
-        aux=aux,
-    )
-
-
-# ---------------------------------------------------------------------------
-# The planner interface
-# ---------------------------------------------------------------------------
 
 
 @dataclass(frozen=True)
 class Planner:
     """Base planner: configuration fields, the step template, ``plan`` and ``mpc``.
 
-    Subclasses set ``name`` and override :meth:`sampling_std` and :meth:`update`.
+    Subclasses set ``name`` and ``display_name`` and override :meth:`sampling_std` and
+    :meth:`update`.
+
+    Class attributes:
+        name: the registry name (:func:`sbnc.planners.make_planner`), which
+            :meth:`config_dict` records.
+        display_name: the name a table or plot shows (e.g. Table I's column).
 
     Attributes:
         num_samples: N, perturbed sequences per iteration.
@@ -261,13 +63,12 @@ class Planner:
     num_samples: int = 128
     noise_level: float = 0.3
 
-    name = "planner"
+    name: ClassVar[str] = "planner"
+    display_name: ClassVar[str] = "Planner"
 
     def __post_init__(self) -> None:
-        if not self.num_samples >= 1:
-            raise ValueError(f"num_samples must be >= 1, got {self.num_samples}")
-        if not (self.noise_level > 0 and self.noise_level < float("inf")):
-            raise ValueError(f"noise_level must be positive and finite, got {self.noise_level}")
+        check_int("num_samples", self.num_samples, 1)
+        check_positive("noise_level", self.noise_level)
 
     def init(
         self,
@@ -276,7 +77,7 @@ class Planner:
         key: Array,
         s0: SimState | None = None,
         params: ModelParams | None = None,
-        backend: Any = None,
+        backend: Backend | None = None,
         noise_level: Array | float | None = None,
         iterations: int = 100,
     ) -> PlannerState:
@@ -292,8 +93,7 @@ class Planner:
             noise_level: overrides the configured ``noise_level`` (may be traced).
             iterations: the run's budget in SBPC iterations (``PlannerState.budget``).
         """
-        if not (isinstance(iterations, int) and iterations >= 1):
-            raise ValueError(f"iterations must be an integer >= 1, got {iterations!r}")
+        check_int("iterations", iterations, 1)
         x0 = task.nominal_controls() if x0 is None else task.clip_controls(jnp.asarray(x0))
         state = PlannerState(
             s0=task.initial_state() if s0 is None else s0,
@@ -315,8 +115,13 @@ class Planner:
         return dataclasses.replace(state, aux=self.init_aux(state))
 
     def config_dict(self) -> dict[str, Any]:
-        """The configuration as plain Python values (for result files)."""
-        return {"planner": self.name, **dataclasses.asdict(self)}
+        """The configuration as plain Python values (for result files).
+
+        ``"planner"`` is :attr:`name`; a function field appears as its name, a rule (a
+        dataclass, e.g. SBNC's selection) as its fields and its ``"type"``.
+        """
+        fields = dataclasses.fields(self)
+        return {"planner": self.name, **{f.name: _plain(getattr(self, f.name)) for f in fields}}
 
     # Hooks -------------------------------------------------------------------
 
@@ -362,7 +167,7 @@ class Planner:
         key: Array | None = None,
         iterations: int = 100,
         params_batch: ModelParams | None = None,
-        backend: Any = None,
+        backend: Backend | None = None,
         noise_level_batch: Array | None = None,
         keys: Array | None = None,
         devices: Sequence[jax.Device] | None = None,
@@ -395,8 +200,7 @@ class Planner:
             (``final`` included) are sharded along that axis when B is a multiple of the
             device count, and replicated over the devices otherwise.
         """
-        if not (isinstance(iterations, int) and iterations >= 1):
-            raise ValueError(f"iterations must be an integer >= 1, got {iterations!r}")
+        check_int("iterations", iterations, 1)
         if s0_batch is None:
             s0_batch = jax.tree.map(lambda a: a[None], task.initial_state())
         batch = s0_batch.qpos.shape[0]
@@ -418,7 +222,8 @@ class Planner:
         if not used:
             raise ValueError("devices must hold at least one device")
         label = progress if isinstance(progress, str) else f"{self.name} on {task.name}"
-        with _progress_bar(iterations, label, enabled=bool(progress)) as bar_id:
+        with plan_bar(iterations, label, enabled=bool(progress)) as opened:
+            bar_id = jnp.asarray(opened, jnp.int32)
             if len(used) == 1:
                 if devices is not None:
                     inputs = jax.device_put(inputs, used[0])
@@ -456,7 +261,7 @@ class Planner:
         x0: Array | None = None,
         params: ModelParams | None = None,
         real_params: ModelParams | None = None,
-        backend: Any = None,
+        backend: Backend | None = None,
         progress: bool = False,
     ) -> MPCResult:
         """Closed-loop MPC from one state: plan, apply the first knot, shift, replan.
@@ -498,34 +303,18 @@ class Planner:
         return jax.tree.map(lambda a: a[0], result)
 
 
-_BARS: dict[int, Any] = {}
-"""Open progress bars of running ``plan`` calls, by id (a traced argument, so a new bar
-needs no recompilation)."""
-_BAR_IDS = itertools.count(1)
-
-
-class _progress_bar:  # noqa: N801 - used as a context manager, like contextlib's
-    """A progress bar that the jitted plan loop advances through a host callback."""
-
-    def __init__(self, total: int, label: str, enabled: bool) -> None:
-        self.id = next(_BAR_IDS) if enabled else 0
-        if enabled:
-            _BARS[self.id] = bar(total=total, desc=label, leave=False)
-
-    def __enter__(self) -> Array:
-        return jnp.asarray(self.id, jnp.int32)
-
-    def __exit__(self, *exc: Any) -> None:
-        bar = _BARS.pop(self.id, None)
-        if bar is not None:
-            bar.close()
-
-
-def _advance(bar_id: Array, iteration: Array) -> None:
-    bar = _BARS.get(int(bar_id))
-    # Sharded runs call back once per device: set the count instead of adding to it.
-    if bar is not None and int(iteration) + 1 > bar.n:
-        bar.update(int(iteration) + 1 - bar.n)
+def _plain(value: Any) -> Any:
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        fields = dataclasses.fields(value)
+        return {
+            "type": type(value).__name__,
+            **{f.name: _plain(getattr(value, f.name)) for f in fields},
+        }
+    if isinstance(value, tuple):
+        return tuple(_plain(v) for v in value)
+    if callable(value):
+        return value.__name__
+    return value
 
 
 @jax.jit
@@ -555,7 +344,9 @@ def _plan_batch(
     def body(state, i):
         state = step(state)
         # A no-op on the host unless a bar is open (bar id 0 means none).
-        jax.lax.cond(bar_id > 0, lambda: jax.debug.callback(_advance, bar_id, i), lambda: None)
+        jax.lax.cond(
+            bar_id > 0, lambda: jax.debug.callback(advance_plan_bar, bar_id, i), lambda: None
+        )
         return state, state.best_cost
 
     final, history = jax.lax.scan(body, state, jnp.arange(iterations))

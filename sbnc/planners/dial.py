@@ -7,7 +7,10 @@ from dataclasses import dataclass
 import jax
 import jax.numpy as jnp
 
-from sbnc.planners.base import Planner, PlannerState, Proposal, mppi_mean
+from sbnc.planners.base import Planner
+from sbnc.planners.sbpc import mppi_mean
+from sbnc.planners.state import PlannerState, Proposal
+from sbnc.validation import check_positive
 
 
 @dataclass(frozen=True)
@@ -29,6 +32,12 @@ class DIAL(Planner):
     beta2: float = 1.0
 
     name = "dial"
+    display_name = "DIAL"
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        for field in ("temperature", "beta1", "beta2"):
+            check_positive(field, getattr(self, field))
 
     def noise_schedule(
         self, sigma0: jax.Array, iteration: jax.Array, iterations: int, num_knots: int

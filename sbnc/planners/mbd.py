@@ -7,7 +7,10 @@ from dataclasses import dataclass
 import jax
 import jax.numpy as jnp
 
-from sbnc.planners.base import Planner, PlannerState, Proposal, standardized_weights, weighted_mean
+from sbnc.planners.base import Planner
+from sbnc.planners.sbpc import standardized_weights, weighted_mean
+from sbnc.planners.state import PlannerState, Proposal
+from sbnc.validation import check_interval, check_positive
 
 
 @dataclass(frozen=True)
@@ -40,6 +43,14 @@ class MBD(Planner):
     beta_end: float = 1e-2
 
     name = "mbd"
+    display_name = "MBD"
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        check_positive("temperature", self.temperature)
+        # Each beta is the variance fraction one diffusion step adds.
+        check_interval("beta_start", self.beta_start, 0.0, 1.0)
+        check_interval("beta_end", self.beta_end, 0.0, 1.0)
 
     def sigmas(self, first: jax.Array | float, iterations: int) -> jax.Array:
         """sigma_i for i = 0 ... T (index i = reverse step), scaled so sigma_T = ``first``."""

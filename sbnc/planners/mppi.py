@@ -7,7 +7,10 @@ from dataclasses import dataclass
 import jax
 
 from sbnc.noise import noise_std
-from sbnc.planners.base import Planner, PlannerState, Proposal, mppi_mean
+from sbnc.planners.base import Planner
+from sbnc.planners.sbpc import mppi_mean
+from sbnc.planners.state import PlannerState, Proposal
+from sbnc.validation import check_positive
 
 
 @dataclass(frozen=True)
@@ -24,6 +27,11 @@ class MPPI(Planner):
     temperature: float = 0.1
 
     name = "mppi"
+    display_name = "MPPI"
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        check_positive("temperature", self.temperature)
 
     def sampling_std(self, state: PlannerState) -> jax.Array:
         return noise_std(state.noise_level, 0.0, state.task.num_knots)[:, None]

@@ -8,7 +8,8 @@ import jax
 import jax.numpy as jnp
 
 from sbnc.noise import noise_std
-from sbnc.planners.base import Planner, PlannerState, Proposal
+from sbnc.planners.base import Planner
+from sbnc.planners.state import PlannerState, Proposal
 
 
 @dataclass(frozen=True)
@@ -19,6 +20,7 @@ class PredictiveSampling(Planner):
     """
 
     name = "ps"
+    display_name = "PS"
 
     def sampling_std(self, state: PlannerState) -> jax.Array:
         return noise_std(state.noise_level, 0.0, state.task.num_knots)[:, None]

@@ -24,14 +24,9 @@ import numpy as np
 from sbnc import search as search_lib
 from sbnc import tree as tree_lib
 from sbnc.noise import noise_std
-from sbnc.planners.base import (
-    Planner,
-    PlannerState,
-    Proposal,
-    mppi_weights,
-    standardized_weights,
-    weighted_mean,
-)
+from sbnc.planners.base import Planner
+from sbnc.planners.sbpc import mppi_weights, standardized_weights, weighted_mean
+from sbnc.planners.state import PlannerState, Proposal
 
 Array = jax.Array
 
@@ -230,6 +225,7 @@ class SBNC(Planner):
     action_ordering: str = "immediate"
 
     name = "sbnc"
+    display_name = "SBNC"
 
     def __post_init__(self) -> None:
         super().__post_init__()
