@@ -145,11 +145,9 @@ def plan_footprint(task: Any, planner: Any, batch: int, iterations: int) -> Foot
         trajectories + candidates,
         f"{batch} states x {rollouts} rollouts x {horizon} steps x {floats_per_step} floats",
     ) + Footprint(history, f"{batch} x {iterations} costs")
-    actions = getattr(planner, "actions", None)
-    if actions is not None:
-        per_step = len(actions) if getattr(planner, "expansion", "single") == "batched" else 1
-        nodes = iterations * per_step + 1
-        node_bytes = (knots + 6 + len(actions) + 8) * FLOAT
+    if hasattr(planner, "tree_capacity"):
+        nodes = planner.tree_capacity(iterations)
+        node_bytes = (knots + 6 + len(planner.actions) + 8) * FLOAT
         footprint += Footprint(batch * nodes * node_bytes, f"{batch} x {nodes} tree nodes")
     return footprint
 

@@ -70,10 +70,14 @@ def init(capacity: int, num_actions: int, root: Any) -> SearchState:
 
 
 def next_visit(
-    search: SearchState, scorer: tree_lib.Scorer, rollout_depth: int, max_depth: int | None = None
+    search: SearchState,
+    scorer: tree_lib.Scorer,
+    value: tree_lib.ValueTransform,
+    rollout_depth: int = 0,
+    max_depth: int | None = None,
 ) -> Visit:
     """Select the next transition: an expansion, or the next step of a rollout."""
-    node, action = tree_lib.select(search.tree, scorer, max_depth)
+    node, action = tree_lib.select(search.tree, scorer, value, max_depth)
     data = jax.tree.map(lambda leaf: leaf[node], search.tree.data)
     if rollout_depth == 0:
         return Visit(node, action, jnp.zeros((), bool), data)
@@ -83,7 +87,12 @@ def next_visit(
 
 
 def record_visit(
-    search: SearchState, visit: Visit, data: Any, cost: Array, start_cost: Array, rollout_depth: int
+    search: SearchState,
+    visit: Visit,
+    data: Any,
+    cost: Array,
+    start_cost: Array,
+    rollout_depth: int = 0,
 ) -> SearchState:
     """Add a transition's result: expand (and back up, or start a rollout), or roll on.
 

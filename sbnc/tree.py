@@ -6,10 +6,10 @@ select, expand and back up given the costs the caller computed. Every function m
 :class:`Tree` to a new one, so a whole search is a ``lax`` loop and ``vmap`` runs many
 independent searches at once.
 
-Statistics are costs (lower is better). Each node keeps the sum and count of the
-*finite* costs backed up through it; selection normalises them to values in [0, 1]
-over the range of finite costs backed up so far (see :func:`normalized_values`), and a
-non-finite cost counts as the worst value, 0, without entering any sum.
+Statistics are costs (lower is better). Each node keeps the sum, count and least of the
+*finite* costs backed up through it, and the tree the range of finite costs backed up
+so far; a value transform (:mod:`sbnc.selection`) turns them into values in [0, 1] for
+selection. A non-finite cost enters no sum and counts as the worst value.
 
 Visits follow Algorithm 1: a backup from a node adds one visit to it and to each of its
 ancestors. The root is created with one visit, so after E expansions it has E + 1 and
@@ -112,124 +112,27 @@ def init(
     )
 
 
-BACKUPS = ("mean", "max")
-"""How a node's value summarises the costs backed up through it: their mean (Alg. 1), or
-the best of them ("max" value: the least cost found in the subtree, single-player MCTS's
-match for Save Best's objective)."""
+Scorer = Callable[[Tree, Array, Array], Array]
+"""A selection rule: ``(tree, values, node) -> (A,)`` scores of the node's actions, given
+every node's value; the highest is followed (ties to the lowest index). Pass one to
+:func:`select`, as mctx passes its ``interior_action_selection_fn``
+(:mod:`sbnc.selection` has Alg. 1's and its variants)."""
+ValueTransform = Callable[[Tree], Array]
+"""How backed-up statistics become values: ``tree -> (C,)`` values in [0, 1], 1 best
+(mctx's ``qtransform``; :func:`sbnc.selection.mean_values` is Alg. 1's)."""
 
 
-def normalized_values(tree: Tree, backup: str = "mean") -> Array:
-    """Backed-up value of every node, normalised to [0, 1] (1 is best).
-
-    A backed-up cost J maps to q = (J_max - J) / (J_max - J_min), with J_min and J_max
-    the extreme finite costs backed up so far, and a non-finite cost to q = 0; a node's
-    value is the mean q over its backups, ``visits`` of them. Because q is affine in J
-    this is computed from the raw sums, so the statistics stay exact as the range grows.
-    While every finite cost is equal (zero range) all values are 0. Nodes without
-    backups get 0; the root's creation visit is no backup and is left out of its mean.
-    With ``backup="max"`` a node's value is q of the least cost backed up through it.
-
-    Returns:
-        (C,) values in [0, 1].
-    """
-    if backup not in BACKUPS:
-        raise ValueError(f"backup must be one of {BACKUPS}, got {backup!r}")
-    spread = tree.value_max - tree.value_min
-    scale = jnp.where(spread > 0, spread, 1.0)
-    if backup == "max":
-        best = jnp.where(jnp.isfinite(tree.value_best), tree.value_max - tree.value_best, 0.0)
-        return jnp.clip(best / scale, 0.0, 1.0)
-    # Sum over the node's finite backups of (J_max - J_i), without a 0 * inf for empty nodes.
-    gap = jnp.where(tree.value_count > 0, tree.value_count * tree.value_max - tree.value_sum, 0.0)
-    backups = tree.visits - (jnp.arange(tree.capacity) == ROOT)
-    q = gap / (scale * jnp.maximum(backups, 1))
-    return jnp.clip(q, 0.0, 1.0)
-
-
-def ucb_scores(
-    tree: Tree, node: Array, c: float, first_play: float | None = None, backup: str = "mean"
-) -> Array:
-    """Alg. 1's selection score of each action at ``node``.
-
-    ``value(z') + c * sqrt(visits(z)) / visits(z')`` with value(z') from
-    :func:`normalized_values`. An unexpanded action scores +inf (Alg. 1: every action
-    of a node is tried before any is revisited), or, with ``first_play`` = r, what a
-    once-visited child valued at ``value(z) - r`` would score ("first-play urgency"),
-    so the search can follow a good child deeper before trying all of its siblings.
-    ``backup`` picks the value (:data:`BACKUPS`).
-
-    Returns:
-        (A,) scores.
-    """
-    child = tree.children[node]
-    expanded = child != UNSET
-    safe = jnp.where(expanded, child, ROOT)
-    all_values = normalized_values(tree, backup)
-    values = all_values[safe]
-    child_visits = jnp.maximum(tree.visits[safe], 1).astype(jnp.float32)
-    bonus = c * jnp.sqrt(tree.visits[node].astype(jnp.float32)) / child_visits
-    if first_play is None:
-        untried = jnp.inf
-    else:
-        untried = (
-            all_values[node] - first_play + c * jnp.sqrt(tree.visits[node].astype(jnp.float32))
-        )
-    return jnp.where(expanded, values + bonus, untried)
-
-
-Scorer = Callable[[Tree, Array], Array]
-"""A selection rule: ``(tree, node) -> (A,)`` scores of the node's actions; the highest
-is followed (ties to the lowest index). Pass one to :func:`select`, as mctx passes its
-``interior_action_selection_fn``."""
-
-
-def ucb(c: float, backup: str = "mean") -> Scorer:
-    """Alg. 1's rule: UCB on normalised values, every untried action first (in order)."""
-    return lambda tree, node: ucb_scores(tree, node, c, backup=backup)
-
-
-def first_play_ucb(c: float, urgency: float, backup: str = "mean", from_depth: int = 0) -> Scorer:
-    """UCB with first-play urgency: an untried action scores ``urgency`` below its parent.
-
-    A child that beats its parent by more than the urgency is followed before the
-    parent's other actions are tried, so good paths grow deep. Nodes shallower than
-    ``from_depth`` keep Alg. 1's rule (every action first), so the search still compares
-    every action near the root before it commits to a deep path.
-    """
-    if from_depth == 0:
-        return lambda tree, node: ucb_scores(tree, node, c, urgency, backup)
-
-    def score(tree: Tree, node: Array) -> Array:
-        broad = ucb_scores(tree, node, c, None, backup)
-        deep = ucb_scores(tree, node, c, urgency, backup)
-        return jnp.where(tree.depth[node] < from_depth, broad, deep)
-
-    return score
-
-
-def widened(scorer: Scorer, k: float, alpha: float) -> Scorer:
-    """Progressive widening of ``scorer``: a node of n visits has at most max(1, k n^alpha)
-    children; while it has that many, its untried actions are closed and the search
-    descends into the children it has.
-    """
-
-    def score(tree: Tree, node: Array) -> Array:
-        scores = scorer(tree, node)
-        expanded = tree.children[node] != UNSET
-        limit = jnp.maximum(k * tree.visits[node].astype(jnp.float32) ** alpha, 1.0)
-        room = jnp.sum(expanded) < limit
-        return jnp.where(expanded | room, scores, -jnp.inf)
-
-    return score
-
-
-def select(tree: Tree, scorer: Scorer, max_depth: int | None = None) -> tuple[Array, Array]:
+def select(
+    tree: Tree, scorer: Scorer, value: ValueTransform, max_depth: int | None = None
+) -> tuple[Array, Array]:
     """Descend from the root by ``scorer`` until the chosen action is unexpanded.
+
+    The values are computed once, before the descent, and every level scores with them.
 
     Args:
         tree: the tree.
-        scorer: the selection rule (:func:`ucb`, :func:`first_play_ucb` or any
-            :data:`Scorer`).
+        scorer: the selection rule (see :mod:`sbnc.selection`, or any :data:`Scorer`).
+        value: the value transform the rule scores with.
         max_depth: the deepest a node may lie (edges from the root); None for no limit.
             The descent stops at a node of depth ``max_depth - 1`` and returns its chosen
             action even when that child exists: :func:`expand` then re-expands the child
@@ -241,9 +144,11 @@ def select(tree: Tree, scorer: Scorer, max_depth: int | None = None) -> tuple[Ar
     if max_depth is not None and max_depth < 1:
         raise ValueError(f"max_depth must be None or >= 1, got {max_depth}")
 
+    values = value(tree)
+
     def body(carry):
         node, _, _ = carry
-        action = jnp.argmax(scorer(tree, node)).astype(jnp.int32)
+        action = jnp.argmax(scorer(tree, values, node)).astype(jnp.int32)
         child = tree.children[node, action]
         stop = child == UNSET
         if max_depth is not None:

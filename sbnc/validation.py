@@ -38,3 +38,13 @@ def check_interval(name: str, value: Any, low: float, high: float) -> None:
     """Require a number in the closed interval ``[low, high]``."""
     if not (_real(value) and low <= value <= high):
         raise ValueError(f"{name} must be a number in [{low:g}, {high:g}], got {value!r}")
+
+
+def check_scale_pair(name: str, value: Any) -> None:
+    """Require a pair of finite numbers ``> 0`` (e.g. an SBNC action's two scales)."""
+    if not (
+        isinstance(value, tuple | list)
+        and len(value) == 2
+        and all(_real(a) and 0 < a < math.inf for a in value)
+    ):
+        raise ValueError(f"{name} must be a pair of finite numbers > 0, got {value!r}")

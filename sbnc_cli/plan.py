@@ -135,11 +135,9 @@ def run_plan(args: argparse.Namespace) -> int:
         overrides["noise_level"] = args.theta0
     if args.samples is not None:
         overrides["num_samples"] = args.samples
-    if args.first_play is not None:
-        from sbnc.planners.sbnc import KEEP_FIRST_ACTIONS
-
-        overrides.update(first_play=args.first_play, actions=KEEP_FIRST_ACTIONS)
     planner = make_planner(args.planner, args.task, **overrides)
+    if args.first_play is not None:
+        planner = planner.with_first_play(args.first_play)
     mpc = args.mode == "mpc"
     request = (
         f"sbnc plan --task {args.task} --planner {args.planner} --iterations {args.iterations} "

@@ -174,10 +174,23 @@ def test_unusable_buffers(valid, tmp_path, name, value):
 
 
 def test_unbounded_controls_are_fine(valid, tmp_path, pendulum):
+    """Infinite bounds load, and the prior's plans are then its network's, unclipped."""
     _, _, checkpoint = valid
     ok = with_tensor(checkpoint, "u_max", lambda t: t.fill_(float("inf")))
     ok = with_tensor(ok, "u_min", lambda t: t.fill_(-float("inf")))
-    load_prior(write(tmp_path, "unbounded.pt", ok), pendulum)
+    # An output layer that aims far beyond the task's bounds, which a bounded prior clips.
+    biases = [k for k in checkpoint["model"] if k.startswith("layers.") and k.endswith(".bias")]
+    last = max(biases, key=lambda k: int(k.split(".")[1]))
+    ok = with_tensor(ok, last, lambda t: t.fill_(10.0))
+    prior = load_prior(write(tmp_path, "unbounded.pt", ok), pendulum)
+    states = np.random.default_rng(0).normal(size=(4, 2)).astype(np.float32)
+    plans = np.asarray(prior(states))
+    net = prior.net
+    with torch.no_grad():
+        raw = (net.nominal + net.scale * net.offset(torch.as_tensor(states))).numpy()
+    assert np.isfinite(plans).all() and plans.shape == (4, pendulum.num_knots, pendulum.nu)
+    np.testing.assert_allclose(plans, raw, rtol=1e-6)
+    assert np.all(plans > np.asarray(pendulum.u_max))
 
 
 def test_weights_within_the_bound_that_overflow_together(valid, tmp_path):

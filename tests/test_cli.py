@@ -108,7 +108,7 @@ def test_plan_first_play_grows_a_deeper_tree(tmp_path):
         assert code == 0
         config = json.loads(out.read_text())["config"]
         depths[name] = max(n["depth"] for n in json.loads(trace.read_text())["nodes"])
-    assert config["first_play"] == 0.2 and config["actions"][0] == [1.0, 1.0]
+    assert config["search"]["selection"]["urgency"] == 0.2 and config["actions"][0] == [1.0, 1.0]
     # Alg. 1 fills a node's 9 actions before descending, so a node at depth d needs
     # 9 (d - 1) + 1 expansions: 30 reach depth 4 at most.
     assert depths["alg1"] <= 4 < depths["first_play"], depths

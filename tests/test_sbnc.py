@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import itertools
 import json
 from pathlib import Path
@@ -15,7 +14,9 @@ import pytest
 from sbnc import tree as tree_lib
 from sbnc.planners import make_planner
 from sbnc.planners.mppi import MPPI
-from sbnc.planners.sbnc import DEFAULT_ACTIONS, SBNC
+from sbnc.planners.sbnc import KEEP_FIRST_ACTIONS, SBNC, Search
+from sbnc.planners.sbnc_experimental import ExperimentalSBNC, sample_split
+from sbnc.selection import UCB, FirstPlayUCB, Widened, best_values, mean_values, ucb_scores
 from sbnc.tasks import get_task
 from sbnc.trace import plot_search_trace, save_trace, search_trace
 
@@ -61,8 +62,9 @@ def check_tree(tree, pending=()):
     for leaf in jax.tree.leaves(tree):
         if jnp.issubdtype(leaf.dtype, jnp.floating):
             assert not np.isnan(np.asarray(leaf)).any()
-    q = np.asarray(tree_lib.normalized_values(tree))
-    assert np.all((q >= 0) & (q <= 1))
+    for value in (mean_values, best_values):
+        q = np.asarray(value(tree))
+        assert np.all((q >= 0) & (q <= 1))
     return n
 
 
@@ -76,7 +78,7 @@ def random_search(key, capacity, num_actions, expansions, c=1.0):
     tree = tree_lib.init(capacity, num_actions, jnp.zeros(()))
 
     def body(i, tree):
-        node, action = tree_lib.select(tree, tree_lib.ucb(c))
+        node, action = tree_lib.select(tree, UCB(c), mean_values)
         u = jax.random.uniform(jax.random.fold_in(key, i))
         cost = jnp.where(u < 0.1, jnp.inf, 10.0 * u)
         tree, child = tree_lib.expand(tree, node, action, cost, cost)
@@ -114,7 +116,7 @@ def test_tree_expands_unvisited_actions_first_in_order():
     np.testing.assert_array_equal(tree.children[0], [1, 2, 3, 4])
     np.testing.assert_array_equal(tree.action[1:5], [0, 1, 2, 3])
     # Once the root is full, selection descends into one of its children.
-    node, action = tree_lib.select(tree, tree_lib.ucb(1.0))
+    node, action = tree_lib.select(tree, UCB(1.0), mean_values)
     assert 1 <= int(node) <= 4 and int(action) == 0
 
 
@@ -123,17 +125,17 @@ def test_first_play_scores_untried_actions_below_the_parent():
     for action, cost in enumerate((1.0, 3.0)):
         tree, child = tree_lib.expand(tree, 0, action, 0.0, cost)
         tree = tree_lib.backup(tree, child, jnp.asarray(cost))
-    q = np.asarray(tree_lib.normalized_values(tree))
+    q = mean_values(tree)
     # The root's mean leaves out its creation visit: the mean of q = 1 and q = 0.
     np.testing.assert_allclose(q[:3], [0.5, 1.0, 0.0])
     c, r = 0.1, 0.2
-    scores = np.asarray(tree_lib.ucb_scores(tree, 0, c, first_play=r))
+    scores = np.asarray(ucb_scores(tree, q, 0, c, first_play=r))
     bonus = c * np.sqrt(3.0)
     np.testing.assert_allclose(scores, [1.0 + bonus, 0.0 + bonus, 0.5 - r + bonus], rtol=1e-6)
     # The untried action beats the bad child but not the good one, so selection descends
     # into node 1 (which has no children yet) instead of expanding the root's third action.
-    assert tuple(int(a) for a in tree_lib.select(tree, tree_lib.first_play_ucb(c, r))) == (1, 0)
-    assert tuple(int(a) for a in tree_lib.select(tree, tree_lib.ucb(c))) == (0, 2)
+    assert tuple(int(a) for a in tree_lib.select(tree, FirstPlayUCB(c, r), mean_values)) == (1, 0)
+    assert tuple(int(a) for a in tree_lib.select(tree, UCB(c), mean_values)) == (0, 2)
 
 
 def test_first_play_grows_deeper_trees_with_the_same_invariants():
@@ -143,12 +145,8 @@ def test_first_play_grows_deeper_trees_with_the_same_invariants():
         tree = tree_lib.init(61, 9, jnp.zeros(()))
 
         def body(i, tree):
-            scorer = (
-                tree_lib.ucb(0.01)
-                if first_play is None
-                else tree_lib.first_play_ucb(0.01, first_play)
-            )
-            node, action = tree_lib.select(tree, scorer)
+            scorer = UCB(0.01) if first_play is None else FirstPlayUCB(0.01, first_play)
+            node, action = tree_lib.select(tree, scorer, mean_values)
             # Deeper is better, as when every SBPC step improves the plan.
             depth = tree.depth[node] + 1
             cost = 10.0 / depth + jax.random.uniform(jax.random.fold_in(key, i))
@@ -169,11 +167,11 @@ def test_select_takes_any_scorer_and_max_depth():
     """mctx-style pluggable selection; max_depth caps the tree, re-expanding in place."""
     tree = tree_lib.init(8, 3, jnp.zeros(()))
 
-    def last_action(tree, node):
+    def last_action(tree, values, node):
         return jnp.arange(tree.num_actions, dtype=jnp.float32)
 
     for step in range(4):
-        node, action = tree_lib.select(tree, last_action, max_depth=2)
+        node, action = tree_lib.select(tree, last_action, mean_values, max_depth=2)
         assert int(action) == 2
         tree, child = tree_lib.expand(
             tree, node, action, jnp.asarray(float(step)), jnp.asarray(float(step))
@@ -185,13 +183,34 @@ def test_select_takes_any_scorer_and_max_depth():
     # Re-expansions add visits to the capped leaf itself, like mctx's max-depth leaves.
     assert int(tree.visits[2]) == 3 and int(tree.visits[0]) == 5
     with pytest.raises(ValueError, match="max_depth"):
-        tree_lib.select(tree, last_action, max_depth=0)
+        tree_lib.select(tree, last_action, mean_values, max_depth=0)
+
+
+def test_select_scores_with_the_values_of_its_transform():
+    """The rule scores with the transform's values, computed once for the whole descent."""
+    tree = random_search(jax.random.PRNGKey(3), 20, 3, 12)
+    calls = []
+
+    def ranked(tree):
+        calls.append(1)
+        # Later nodes are worth more, whatever their costs.
+        return jnp.arange(tree.capacity, dtype=jnp.float32) / tree.capacity
+
+    node, action = tree_lib.select(tree, UCB(0.0), ranked)
+    assert len(calls) == 1
+    # c = 0 follows the highest value, each node's last child, to the first node with an
+    # untried action, and picks its first untried action.
+    path = [0]
+    while int(tree.children[path[-1], 2]) >= 0 and np.all(tree.children[path[-1]] >= 0):
+        path.append(int(tree.children[path[-1], 2]))
+    untried = np.flatnonzero(np.asarray(tree.children[path[-1]]) < 0)
+    assert len(path) > 2 and (int(node), int(action)) == (path[-1], untried[0])
 
 
 def test_full_tree_is_left_unchanged():
     tree = random_search(jax.random.PRNGKey(1), 5, 3, 4)
     assert int(tree.num_nodes) == 5
-    node, action = tree_lib.select(tree, tree_lib.ucb(1.0))
+    node, action = tree_lib.select(tree, UCB(1.0), mean_values)
     grown, child = tree_lib.expand(tree, node, action, jnp.zeros(()), jnp.asarray(1.0))
     assert int(child) == tree_lib.UNSET
     backed = tree_lib.backup(grown, child, jnp.asarray(1.0))
@@ -204,11 +223,11 @@ def test_normalised_values_rank_costs_and_ignore_non_finite():
     for action, cost in enumerate((1.0, 3.0, jnp.inf)):
         tree, child = tree_lib.expand(tree, 0, action, 0.0, cost)
         tree = tree_lib.backup(tree, child, jnp.asarray(cost))
-    q = np.asarray(tree_lib.normalized_values(tree))
+    q = mean_values(tree)
     # Best finite cost -> 1, worst finite -> 0, +inf counts as the worst value.
     np.testing.assert_allclose(q[1:], [1.0, 0.0, 0.0])
     assert float(tree.value_min) == 1.0 and float(tree.value_max) == 3.0
-    scores = np.asarray(tree_lib.ucb_scores(tree, 0, 1.0))
+    scores = np.asarray(ucb_scores(tree, q, 0, 1.0))
     np.testing.assert_allclose(scores, q[1:] + np.sqrt(4.0))
 
 
@@ -266,14 +285,8 @@ def test_search_disabled_is_mppi(small):
     """One action (1, 1) and psi0 = 0: the tree is a chain of MPPI steps, same keys."""
     mppi = MPPI(num_samples=SAMPLES, noise_level=0.2)
     ref = mppi.plan(small, key=jax.random.PRNGKey(5), iterations=25)
-    for ordering in ("immediate", "literal"):
-        sbnc = SBNC(
-            num_samples=SAMPLES,
-            noise_level=0.2,
-            psi0=0.0,
-            actions=((1.0, 1.0),),
-            action_ordering=ordering,
-        )
+    alone = dict(num_samples=SAMPLES, noise_level=0.2, psi0=0.0, actions=((1.0, 1.0),))
+    for sbnc in (SBNC(**alone), ExperimentalSBNC(**alone, action_ordering="literal")):
         out = sbnc.plan(small, key=jax.random.PRNGKey(5), iterations=25)
         np.testing.assert_allclose(out.cost_history, ref.cost_history, rtol=1e-6)
         np.testing.assert_allclose(out.best_x, ref.best_x, rtol=1e-6, atol=1e-7)
@@ -291,7 +304,9 @@ def test_action_ordering(small):
     base = dict(num_samples=SAMPLES, psi0=0.0)
     grow = ((5.0, 1.0),)
     immediate = first_cost(SBNC(noise_level=0.05, actions=grow, **base))
-    literal = first_cost(SBNC(noise_level=0.05, actions=grow, action_ordering="literal", **base))
+    literal = first_cost(
+        ExperimentalSBNC(noise_level=0.05, actions=grow, action_ordering="literal", **base)
+    )
     assert immediate == first_cost(MPPI(num_samples=SAMPLES, noise_level=0.25))
     assert literal == first_cost(MPPI(num_samples=SAMPLES, noise_level=0.05))
     assert immediate != literal
@@ -364,7 +379,7 @@ def test_steps_beyond_the_budget_are_safe(small):
 @pytest.mark.parametrize("iterations", [12, 13])
 def test_rollout_depth(small, iterations):
     """d = 2: each expansion is followed by two rollout steps, all counted as SBPC steps."""
-    planner = SBNC(num_samples=SAMPLES, rollout_depth=2)
+    planner = ExperimentalSBNC(num_samples=SAMPLES, rollout_depth=2)
     result = planner.plan(small, key=jax.random.PRNGKey(3), iterations=iterations)
     state = unbatch(result.final)
     expansions = -(-iterations // 3)
@@ -393,7 +408,7 @@ def test_sbnc_escapes_the_cup_where_mppi_is_trapped(point_mass):
     theta0, seeds = 0.3 / 8, 10
     s0 = jax.tree.map(lambda a: jnp.broadcast_to(a, (seeds, *a.shape)), point_mass.initial_state())
     key = jax.random.PRNGKey(0)
-    sbnc = make_planner("sbnc", "point_mass", noise_level=theta0, ucb_c=0.01)
+    sbnc = make_planner("sbnc", "point_mass", noise_level=theta0)
     mppi = make_planner("mppi", "point_mass", noise_level=theta0)
     assert sbnc.num_samples == mppi.num_samples == 64
     ours = np.asarray(sbnc.plan(point_mass, s0, key=key, iterations=100).cost)
@@ -412,54 +427,95 @@ def test_mpc_mode(small):
     assert int(result.dynamics_evaluations) == 2 * 4 * (SAMPLES + 1) * small.horizon_steps
 
 
-def test_config_and_registry():
-    """The paper variant is Alg. 1 (the class defaults but c); the tuned one its options."""
-    from sbnc.planners.defaults import SBNC_STANDARDIZED, SBNC_TUNED_OPTIONS, SBNC_UCB_C
-    from sbnc.planners.sbnc import KEEP_FIRST_ACTIONS
+def test_tuned_and_paper_compositions_search_differently(small):
+    """sbnc-paper is Alg. 1 (every action of a node before any deeper step, in A's order);
+    sbnc keeps the noise first, anneals it and, below depth 2, follows the best path."""
+    iterations = 30
+    trees = {}
+    for name in ("sbnc", "sbnc-paper"):
+        planner = make_planner(name, "point_mass", num_samples=SAMPLES)
+        result = planner.plan(small, key=jax.random.PRNGKey(0), iterations=iterations)
+        trees[name] = tree = unbatch(result.final).aux.tree
+        check_tree(tree)
+        # Both try all nine root actions first, in the order of their action sets.
+        np.testing.assert_array_equal(tree.parent[1:10], np.zeros(9))
+        np.testing.assert_array_equal(tree.action[1:10], np.arange(9))
+    theta = {name: float(tree.data.theta[1]) for name, tree in trees.items()}
+    # The first child: the keep action, annealed by e^(-3 / T), against (0.2, 0.2).
+    assert theta["sbnc"] == pytest.approx(0.3 * np.exp(-3.0 / iterations), rel=1e-6)
+    assert theta["sbnc-paper"] == pytest.approx(0.3 * 0.2, rel=1e-6)
+    depth = {name: int(np.max(tree.depth)) for name, tree in trees.items()}
+    # 30 expansions of Alg. 1 over 9 actions reach depth 4 at most.
+    assert depth["sbnc-paper"] <= 4 < depth["sbnc"], depth
 
-    planner = make_planner("sbnc", "point_mass", variant="paper")
-    assert isinstance(planner, SBNC) and planner.actions == DEFAULT_ACTIONS
-    assert planner == SBNC(num_samples=64, temperature=0.1, ucb_c=SBNC_UCB_C)
-    assert len(DEFAULT_ACTIONS) == 9 and (0.2, 5.0) in DEFAULT_ACTIONS
-    assert planner.noise_level == 0.3 and planner.psi0 == 1.0
-    tuned = make_planner("sbnc", "point_mass")
-    options = {**SBNC_TUNED_OPTIONS, **SBNC_STANDARDIZED}
-    assert tuned == SBNC(num_samples=64, ucb_c=SBNC_UCB_C, **options)
-    # The cube keeps MPPI's weights with its published lambda, and its own urgency.
-    cube = make_planner("sbnc", "cube")
-    assert cube.weights == "mppi" and cube.temperature == 0.001 and cube.anneal == 3.0
-    assert cube.first_play == 0.5 and make_planner("sbnc", "cube_quarter").first_play == 0.2
-    assert make_planner("sbnc", "cube", variant="paper").first_play is None
-    assert set(tuned.actions) == set(DEFAULT_ACTIONS) and tuned.actions == KEEP_FIRST_ACTIONS
-    bad = [
-        dict(actions=()),
-        dict(actions=((1.0, -1.0),)),
-        dict(actions=((1.0,),)),
-        dict(rollout_action=(0.0, 1.0)),
-        dict(theta_range=(0.0, 1.0)),
-        dict(theta_range=(1.0, 2.0)),
-        dict(psi_range=(0.0, float("inf"))),
-        dict(psi0=-1.0),
-        dict(ucb_c=-1.0),
-        dict(rollout_depth=-1),
-        dict(max_depth=0),
-        dict(backup="median"),
-        dict(widening=(0.0, 0.5)),
-        dict(anneal=-1.0),
-        dict(theta_floor=2.0),
-        dict(noise_reading="log"),
-        dict(expansion="all"),
-        dict(expansion="batched", first_play=0.1),
-        dict(temperature=0.0),
-        dict(action_ordering="later"),
-        dict(first_play=-0.1),
-        dict(first_play=float("nan")),
-        dict(first_play=float("inf")),
-    ]
-    for overrides in bad:
-        with pytest.raises(ValueError):
-            SBNC(**overrides)
-    assert dataclasses.replace(planner, ucb_c=0.5).ucb_c == 0.5
+
+def test_inner_step_weights_follow_the_task(small):
+    """Without a published lambda the tuned SBNC weighs by standardised costs (their scale
+    does not matter); on the cube it keeps MPPI's weights with the published lambda."""
+    x = jnp.zeros((small.num_knots, small.nu))
+    candidates = jax.random.normal(jax.random.PRNGKey(0), (SAMPLES + 1, *x.shape))
+    # Spreads of about lambda: neither set of weights saturates on the best sample.
+    costs = jnp.linspace(0.0, 2e-3, SAMPLES)
+
+    def means(planner):
+        return [np.asarray(planner.mean(x, candidates, scale * costs)) for scale in (1.0, 10.0)]
+
+    tuned, scaled = means(make_planner("sbnc", "point_mass"))
+    np.testing.assert_allclose(tuned, scaled, rtol=1e-5, atol=1e-6)
+    for planner in (make_planner("sbnc-paper", "point_mass"), make_planner("sbnc", "cube")):
+        plain, scaled = means(planner)
+        assert np.max(np.abs(plain - scaled)) > 1e-3
+
+
+def test_with_first_play_changes_only_the_urgency(small):
+    """``sbnc plan --first-play``: keep-first actions and the urgency, the rest kept."""
+    paper = make_planner("sbnc-paper", "point_mass").with_first_play(0.2)
+    assert paper.actions == KEEP_FIRST_ACTIONS
+    assert paper.search.selection == FirstPlayUCB(c=0.01, urgency=0.2)
+    tuned = make_planner("sbnc", "cube")
+    urgent = tuned.with_first_play(0.05)
+    assert urgent.search.selection == FirstPlayUCB(c=0.01, urgency=0.05, from_depth=2)
+    assert urgent.search.value is tuned.search.value and urgent.anneal == tuned.anneal
+    widened = SBNC(search=Search(Widened(UCB(1.0))))
+    with pytest.raises(ValueError, match="UCB"):
+        widened.with_first_play(0.1)
+
+
+@pytest.mark.parametrize(
+    ("build", "needle"),
+    [
+        (lambda: SBNC(actions=()), "actions"),
+        (lambda: SBNC(actions=((1.0, -1.0),)), "actions"),
+        (lambda: SBNC(actions=((1.0,),)), "actions"),
+        (lambda: SBNC(noise_level=2e3), "noise_level"),
+        (lambda: SBNC(psi0=-1.0), "psi0"),
+        (lambda: SBNC(temperature=0.0), "temperature"),
+        (lambda: SBNC(anneal=-1.0), "anneal"),
+        (lambda: SBNC(anneal=float("nan")), "anneal"),
+        (lambda: SBNC(search="ucb"), "search"),
+        (lambda: UCB(c=-1.0), "c"),
+        (lambda: FirstPlayUCB(urgency=-0.1), "urgency"),
+        (lambda: FirstPlayUCB(urgency=float("nan")), "urgency"),
+        (lambda: FirstPlayUCB(urgency=float("inf")), "urgency"),
+        (lambda: FirstPlayUCB(from_depth=1.5), "from_depth"),
+        (lambda: Widened(UCB(), k=0.0), "k"),
+        (lambda: Widened(UCB(), alpha=2.0), "alpha"),
+        (lambda: ExperimentalSBNC(rollout_action=(0.0, 1.0)), "rollout_action"),
+        (lambda: ExperimentalSBNC(rollout_depth=-1), "rollout_depth"),
+        (lambda: ExperimentalSBNC(max_depth=0), "max_depth"),
+        (lambda: ExperimentalSBNC(theta_floor=2.0), "theta_floor"),
+        (lambda: ExperimentalSBNC(noise_reading="log"), "noise_reading"),
+        (lambda: ExperimentalSBNC(expansion="all"), "expansion"),
+        (lambda: ExperimentalSBNC(action_ordering="later"), "action_ordering"),
+        (
+            lambda: ExperimentalSBNC(expansion="batched", search=Search(FirstPlayUCB(0.1, 0.1))),
+            "batched",
+        ),
+    ],
+)
+def test_bad_search_settings_are_refused(build, needle):
+    with pytest.raises(ValueError, match=needle):
+        build()
 
 
 # ---------------------------------------------------------------------------
@@ -510,7 +566,7 @@ def test_search_trace(searched, tmp_path):
 
 
 def test_max_backup_on_a_hand_built_tree():
-    """backup="max": a node's value is its subtree's best cost, not the mean of its backups."""
+    """best_values: a node's value is its subtree's best cost, not the mean of its backups."""
     tree = tree_lib.init(6, 3, jnp.zeros(()))
     # Root -> a (cost 1) -> a1 (cost 9), a2 (cost 0.5); root -> b (cost 3), c (cost 5).
     tree, a = tree_lib.expand(tree, 0, 0, 0.0, 1.0)
@@ -523,8 +579,8 @@ def test_max_backup_on_a_hand_built_tree():
     tree, c = tree_lib.expand(tree, 0, 2, 0.0, 5.0)
     tree = tree_lib.backup(tree, c, jnp.asarray(5.0))
     np.testing.assert_allclose(np.asarray(tree.value_best)[:5], [0.5, 0.5, 3.0, 9.0, 0.5])
-    q_max = np.asarray(tree_lib.normalized_values(tree, "max"))
-    q_mean = np.asarray(tree_lib.normalized_values(tree, "mean"))
+    q_max = np.asarray(best_values(tree))
+    q_mean = np.asarray(mean_values(tree))
     # Range [0.5, 9]: a's best is the best cost (q = 1); its mean (1 + 9 + 0.5) / 3 is worse
     # than b's 3, so the mean ranks b above a and the max ranks a above b.
     np.testing.assert_allclose(q_max[[1, 2]], [1.0, (9 - 3) / 8.5], rtol=1e-6)
@@ -532,19 +588,17 @@ def test_max_backup_on_a_hand_built_tree():
     assert q_mean[1] < q_mean[2] and q_max[1] > q_max[2]
     # With every root action tried, c = 0 follows the best value: a (then its untried
     # action 2) under max, b (a leaf) under the mean.
-    assert tuple(int(v) for v in tree_lib.select(tree, tree_lib.ucb(0.0, "max"))) == (1, 2)
-    assert tuple(int(v) for v in tree_lib.select(tree, tree_lib.ucb(0.0))) == (2, 0)
-    with pytest.raises(ValueError, match="backup"):
-        tree_lib.normalized_values(tree, "median")
+    assert tuple(int(v) for v in tree_lib.select(tree, UCB(0.0), best_values)) == (1, 2)
+    assert tuple(int(v) for v in tree_lib.select(tree, UCB(0.0), mean_values)) == (2, 0)
 
 
 @pytest.mark.parametrize(("k", "alpha"), [(1.0, 0.5), (2.0, 0.0)])
 def test_progressive_widening_limits_children(k, alpha):
     """A node of n visits never has more than max(1, k n^alpha) children."""
     tree = tree_lib.init(40, 9, jnp.zeros(()))
-    scorer = tree_lib.widened(tree_lib.ucb(0.01), k, alpha)
+    scorer = Widened(UCB(0.01), k, alpha)
     for step in range(39):
-        node, action = tree_lib.select(tree, scorer)
+        node, action = tree_lib.select(tree, scorer, mean_values)
         # A node's children may only be added while it is under its limit.
         visits = int(tree.visits[node])
         children = int(np.sum(np.asarray(tree.children[node]) >= 0))
@@ -583,14 +637,14 @@ def test_paper_variant_reproduces_alg1_bit_for_bit(task_name):
 
 def test_batched_expansion_spends_exactly_the_budget(small):
     """Every step rolls out N + 1 sequences, split between all |A| children of a leaf."""
-    from sbnc.planners.sbnc import sample_split
-
     counts = sample_split(20, 9, 0, 0.3)
     assert counts.sum() == 20 and counts[0] == 6 and np.all(counts[1:] >= 1)
     assert sample_split(9, 9, 0, 0.5).tolist() == [1] * 9
     with pytest.raises(ValueError, match="num_samples"):
-        SBNC(num_samples=4, expansion="batched")
-    planner = SBNC(num_samples=18, expansion="batched", backup="max")
+        ExperimentalSBNC(num_samples=4, expansion="batched")
+    planner = ExperimentalSBNC(
+        num_samples=18, expansion="batched", search=Search(UCB(1.0), best_values)
+    )
     iterations = 7
     result = planner.plan(small, key=jax.random.PRNGKey(1), iterations=iterations)
     state = unbatch(result.final)
@@ -615,7 +669,7 @@ def test_annealed_keep_and_theta_floor(small):
     ).aux.tree
     theta = np.asarray(tree.data.theta)
     np.testing.assert_allclose(theta, 0.3 * np.exp(-2.0 * np.arange(11) / iterations), rtol=1e-5)
-    floored = SBNC(num_samples=4, actions=((0.2, 1.0),), anneal=2.0, theta_floor=0.5)
+    floored = ExperimentalSBNC(num_samples=4, actions=((0.2, 1.0),), anneal=2.0, theta_floor=0.5)
     tree = unbatch(
         floored.plan(small, key=jax.random.PRNGKey(0), iterations=iterations).final
     ).aux.tree
@@ -627,7 +681,7 @@ def test_variance_reading_takes_the_square_root():
     from sbnc.noise import noise_std
 
     small_task = get_task("point_mass", num_knots=4, steps_per_knot=2)
-    planner = SBNC(
+    planner = ExperimentalSBNC(
         num_samples=4, actions=((1.0, 1.0),), noise_reading="variance", noise_level=0.09, psi0=2.0
     )
     state = planner.init(small_task, None, jax.random.PRNGKey(0), iterations=2)
@@ -638,9 +692,9 @@ def test_variance_reading_takes_the_square_root():
 def test_first_play_depth_keeps_alg1_breadth_near_the_root():
     """first_play_depth = 1: the root tries every action first, deeper nodes go deep."""
     tree = tree_lib.init(40, 9, jnp.zeros(()))
-    scorer = tree_lib.first_play_ucb(0.01, 0.2, "max", from_depth=1)
+    scorer = FirstPlayUCB(0.01, 0.2, from_depth=1)
     for step in range(30):
-        node, action = tree_lib.select(tree, scorer)
+        node, action = tree_lib.select(tree, scorer, best_values)
         if step < 9:
             assert (int(node), int(action)) == (0, step), "the root's actions come first"
         depth = tree.depth[node] + 1
