@@ -31,3 +31,9 @@ def pendulum() -> Task:
 @pytest.fixture(scope="session")
 def point_mass() -> Task:
     return get_task("point_mass")
+
+
+@pytest.fixture(scope="session")
+def small() -> Task:
+    """A short-horizon point mass: the tree tests need many steps, not a long horizon."""
+    return get_task("point_mass", num_knots=5, steps_per_knot=4)
