@@ -32,6 +32,7 @@ from sbnc.planners.sbnc import KEEP_FIRST_ACTIONS, TUNED_UCB_C, Search
 from sbnc.planners.sbnc_experimental import FINE_KEEP_FIRST_ACTIONS
 from sbnc.planners.sbpc import standardized_weights
 from sbnc.selection import UCB, FirstPlayUCB, Widened, best_values, mean_values
+from sbnc.tree import ValueTransform
 
 PLANNER = "sbnc-experimental"
 """The SBNC that takes every option below (the rejected ones included)."""
@@ -39,7 +40,9 @@ C = TUNED_UCB_C
 BEST = Search(UCB(C), best_values)
 
 
-def fpu(urgency: float = 0.2, depth: int = 0, value=best_values, **weights) -> dict[str, Any]:
+def fpu(
+    urgency: float = 0.2, depth: int = 0, value: ValueTransform = best_values, **weights: Any
+) -> dict[str, Any]:
     """First-play urgency with the keep action first, over ``value`` (and ``weights``)."""
     return {
         "actions": KEEP_FIRST_ACTIONS,

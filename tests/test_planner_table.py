@@ -39,20 +39,22 @@ def test_a_task_without_an_entry_gets_the_class_defaults(monkeypatch):
 
 
 def test_every_table_entry_builds_its_planner():
-    """Each (task, planner) of the table builds without a warning, and call-site
-    arguments replace the table's."""
+    """Each (task, planner) of the table names a registered task and planner and builds
+    without a warning; call-site arguments replace the table's."""
     from sbnc.planners.defaults import TUNED
     from sbnc.tasks import TASK_NAMES
 
-    assert set(TUNED) == set(TASK_NAMES)
+    assert set(TUNED) <= set(TASK_NAMES)
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        for task in TASK_NAMES:
-            assert set(TUNED[task]) == set(PLANNER_NAMES), task
-            for name in PLANNER_NAMES:
+        for task, entries in TUNED.items():
+            assert set(entries) <= set(PLANNER_NAMES), task
+            for name, entry in entries.items():
                 planner = make_planner(name, task)
-                assert planner.num_samples == make_planner("mppi", task).num_samples
+                assert all(getattr(planner, k) == v for k, v in entry.arguments.items())
                 assert make_planner(name, task, num_samples=3).num_samples == 3
+            # Planners of a task are compared at equal samples.
+            assert len({make_planner(name, task).num_samples for name in entries}) == 1, task
 
 
 def test_display_names_and_config_dicts_come_from_the_planner():
