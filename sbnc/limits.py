@@ -136,7 +136,8 @@ masks and slices XLA materialises), calibrated against measured peaks."""
 def _floats_per_step(task: Any, backend: str) -> int:
     """Float32-equivalent values one simulated step holds at the peak of an iteration.
 
-    MJX keeps each step's qpos, qvel, sensors and controls (and the controls' copy). The
+    MJX keeps each step's qpos, qvel, sensors and controls (and the controls' copy), and
+    each sequence's ``mjx.Data`` (counted per rollout in :func:`plan_footprint`). The
     C engine also holds MuJoCo's float64 buffers (full physics state, sensors and
     controls, each two float32 wide) and the float32 trajectory twice (the host result
     and JAX's copy of it).
@@ -150,6 +151,15 @@ def _floats_per_step(task: Any, backend: str) -> int:
     state = mujoco.mj_stateSize(model, mujoco.mjtState.mjSTATE_FULLPHYSICS.value)
     host = 2 * (state + model.nsensordata + task.nu)
     return host + 2 * trajectory + 2 * task.nu + STEP_SLACK
+
+
+def _leaves(task: Any) -> list:
+    """The arrays of the task's default ``mjx.Data``."""
+    import jax
+
+    from sbnc.diagnostics import mjx
+
+    return jax.tree.leaves(mjx.make_data(task.mjx_model))
 
 
 def plan_footprint(
@@ -174,18 +184,20 @@ def plan_footprint(
     horizon = task.horizon_steps
     floats_per_step = _floats_per_step(task, "mjx" if backend == "mjx" else "c")
     knots = task.num_knots * task.nu
-    trajectories = batch * rollouts * horizon * floats_per_step * FLOAT
+    per_rollout = horizon * floats_per_step
+    if backend == "mjx":
+        # Each sequence's mjx.Data, the scan's carry, held as input and output of a step.
+        per_rollout += 2 * sum(leaf.size for leaf in _leaves(task))
+    trajectories = batch * rollouts * per_rollout * FLOAT
     candidates = batch * (2 * rollouts - 1) * knots * FLOAT
     history = batch * iterations * FLOAT
     footprint = Footprint(
         trajectories + candidates,
         f"{batch} states x {rollouts} rollouts x {horizon} steps x {floats_per_step} floats",
     ) + Footprint(history, f"{batch} x {iterations} costs")
-    actions = getattr(planner, "actions", None)
-    if actions is not None:
-        per_step = len(actions) if getattr(planner, "expansion", "single") == "batched" else 1
-        nodes = iterations * per_step + 1
-        node_bytes = (knots + 6 + len(actions) + 8) * FLOAT
+    if hasattr(planner, "tree_capacity"):
+        nodes = planner.tree_capacity(iterations)
+        node_bytes = (knots + 6 + len(planner.actions) + 8) * FLOAT
         footprint += Footprint(batch * nodes * node_bytes, f"{batch} x {nodes} tree nodes")
     return Footprint(int(MARGIN * footprint.bytes), footprint.what)
 

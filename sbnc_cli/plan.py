@@ -137,13 +137,12 @@ class Plan(Command[PlanSetup]):
             overrides["noise_level"] = args.theta0
         if args.samples is not None:
             overrides["num_samples"] = args.samples
+        planner = make_planner(args.planner, args.task, **overrides)
         if args.first_play is not None:
-            from sbnc.planners.sbnc import KEEP_FIRST_ACTIONS
-
-            overrides.update(first_play=args.first_play, actions=KEEP_FIRST_ACTIONS)
+            planner = planner.with_first_play(args.first_play)
         return PlanSetup(
             task=get_task(args.task),
-            planner=make_planner(args.planner, args.task, **overrides),
+            planner=planner,
             backend=get_backend(args.backend) if args.backend else None,
         )
 

@@ -144,7 +144,7 @@ class Table1(Command["Table1Config"]):
         print((out_dir / "table1.md").read_text())
         print("wrote " + ", ".join(str(p) for p in written))
         failed = [
-            table1.PLANNER_COLUMNS[name]
+            table1.column(name)
             for name, finals in raw["final"].items()
             if not np.isfinite(np.asarray(finals, dtype=float)).any()
         ]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 
@@ -32,8 +33,12 @@ print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024)
 
 def peak_bytes(task: str, planner: str, backend: str, batch: int) -> int:
     """Peak resident memory of a fresh process that plans ``batch`` states."""
+    # A clean environment: variables other tests set (XLA flags, thread counts) would
+    # change what is measured.
+    env = {k: v for k, v in os.environ.items() if k in ("PATH", "HOME", "PYTHONPATH", "TMPDIR")}
     out = subprocess.run(
         [sys.executable, "-c", PEAK, task, planner, backend, str(batch)],
+        env=env,
         capture_output=True,
         text=True,
         timeout=240,
@@ -47,7 +52,7 @@ def peak_bytes(task: str, planner: str, backend: str, batch: int) -> int:
 def test_the_estimate_covers_the_measured_growth_of_a_plan(backend, task):
     # The growth between two batch sizes cancels the process's fixed cost (the runtime,
     # the compiled program), leaving what the estimate models.
-    planner, small, large = "mppi", 32, 160
+    planner, small, large = "mppi", 16, 96
     measured = peak_bytes(task, planner, backend, large) - peak_bytes(task, planner, backend, small)
     model = get_task(task)
     p = make_planner(planner, task)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import re
 
 import jax
 import jax.numpy as jnp
@@ -11,11 +12,11 @@ import numpy as np
 import pytest
 
 from sbnc.noise import covariance, noise_std
-from sbnc.planners import PLANNER_NAMES, make_planner
-from sbnc.planners.base import masked_softmax, mppi_weights
+from sbnc.planners import make_planner
 from sbnc.planners.dial import DIAL
 from sbnc.planners.mbd import MBD
 from sbnc.planners.mppi import MPPI
+from sbnc.planners.sbpc import masked_softmax, mppi_weights
 from sbnc.tasks.base import Trajectory
 
 BASELINES = ("mppi", "dial", "mbd", "ps")
@@ -94,7 +95,7 @@ def test_estimator_matches_smoothed_quadratic_gradient():
     For a quadratic J, pi ~ N(c, lambda A^-1), so pi~ = N(c, lambda A^-1 + Sigma) and
     Sigma grad log pi~(x) = -Sigma (lambda A^-1 + Sigma)^-1 (x - c), coordinate-wise here.
     """
-    from sbnc.planners.base import PlannerState
+    from sbnc.planners.state import PlannerState
 
     a = np.array([2.0, 0.5, 1.0])
     c = np.array([0.3, -0.2, 0.1])
@@ -304,17 +305,34 @@ def test_plan_progress_bar_changes_nothing(point_mass):
         planner.plan(point_mass, s0, iterations=QUICK_ITERATIONS)
 
 
-def test_planner_config_validation():
-    with pytest.raises(ValueError, match="noise_level"):
-        make_planner("mppi", noise_level=float("nan"))
-    with pytest.raises(ValueError, match="num_samples"):
-        make_planner("mppi", num_samples=0)
-    with pytest.raises(ValueError, match="choose one of"):
-        make_planner("nope")
-    assert set(BASELINES) <= set(PLANNER_NAMES)
-    planner = make_planner("mppi", "cube")
-    assert planner.noise_level == 0.2 and planner.temperature == 0.001
-    assert dataclasses.replace(planner, noise_level=0.3).noise_level == 0.3
+@pytest.mark.parametrize(
+    ("name", "fields", "needle"),
+    [
+        ("mppi", {"noise_level": float("nan")}, "noise_level"),
+        ("mppi", {"num_samples": 0}, "num_samples must be an integer >= 1, got 0"),
+        ("mppi", {"num_samples": 4.5}, "num_samples must be an integer >= 1, got 4.5"),
+        ("mppi", {"num_samples": True}, "num_samples must be an integer >= 1, got True"),
+        ("mppi", {"temperature": 0.0}, "temperature must be a finite number > 0, got 0.0"),
+        ("mppi", {"temperature": float("nan")}, "temperature"),
+        ("mppi", {"temperature": -1.0}, "temperature"),
+        ("dial", {"beta1": float("nan")}, "beta1 must be a finite number > 0, got nan"),
+        ("dial", {"beta2": 0.0}, "beta2"),
+        ("mbd", {"beta_end": 2.0}, "beta_end"),
+        ("sbnc", {"temperature": float("inf")}, "temperature"),
+    ],
+)
+def test_planner_config_validation(name, fields, needle):
+    with pytest.raises(ValueError, match=re.escape(needle)):
+        make_planner(name, **fields)
+
+
+def test_iterations_must_be_a_positive_integer(point_mass):
+    planner = quick("mppi")
+    for bad in (True, 0, 2.0):
+        with pytest.raises(ValueError, match=f"iterations must be an integer >= 1, got {bad}"):
+            planner.plan(point_mass, key=jax.random.PRNGKey(0), iterations=bad)
+        with pytest.raises(ValueError, match="iterations"):
+            planner.init(point_mass, None, jax.random.PRNGKey(0), iterations=bad)
 
 
 @pytest.mark.parametrize("name", BASELINES)

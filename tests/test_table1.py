@@ -9,7 +9,7 @@ import json
 import numpy as np
 import pytest
 
-from sbnc.experiments.table1 import PLANNER_COLUMNS
+from sbnc.experiments.table1 import column
 from sbnc_cli import main
 
 PNG = b"\x89PNG\r\n\x1a\n"
@@ -60,7 +60,7 @@ def test_table1_quick_path_writes_every_file(tmp_path):
     assert results["engine"] == "c"  # auto on a CPU-only machine
     for planner, finals in results["final"].items():
         assert len(finals) == 3 and all(len(f) == 2 for f in finals), planner
-        col = PLANNER_COLUMNS[planner]
+        col = column(planner)
         means = [sum(f) / 2 for f in finals]
         for row, mean in zip(rows[:3], means, strict=True):
             assert abs(float(row[col]) - mean) < 1e-4 * max(1.0, abs(mean))

@@ -19,14 +19,9 @@ from typing import TYPE_CHECKING, Any
 if TYPE_CHECKING:
     from sbnc.planners import Planner
 
-PLANNER_COLUMNS: dict[str, str] = {
-    "dial": "DIAL",
-    "mbd": "MBD",
-    "mppi": "MPPI",
-    "ps": "PS",
-    "sbnc": "SBNC",
-    "sbnc-paper": "SBNC-paper",
-}
+TABLE_PLANNERS = ("dial", "mbd", "mppi", "ps", "sbnc", "sbnc-paper")
+"""Table I's planners, in its column order."""
+
 NOMINAL_THETA0 = 0.3
 PAPER_THETAS = (0.075, 0.15, 0.3, 0.6, 1.2)
 PARTIAL = "partial.json"
@@ -44,6 +39,13 @@ RUN_FIELDS = ("final", "search_final", "history", "configs", "wall_s")
 """The per-planner fields of a sweep's raw numbers (what a resumed sweep keeps)."""
 SEARCH_GAP = 0.01
 """A cell is marked where some run's search cost is off its re-simulated cost by more."""
+
+
+def column(name: str) -> str:
+    """The column (and legend) name of planner ``name``: the planner's own display name."""
+    from sbnc.planners import planner_class
+
+    return planner_class(name).display_name
 
 
 @dataclass(frozen=True)
@@ -65,7 +67,7 @@ class Table1Config:
     seeds: int = 5
     iterations: int = 100
     samples: int | None = None
-    planners: tuple[str, ...] = tuple(PLANNER_COLUMNS)
+    planners: tuple[str, ...] = TABLE_PLANNERS
     backend: str = "auto"
 
     def make_planner(self, name: str, **overrides: Any) -> Planner:
@@ -102,7 +104,7 @@ def run_sweep(
         config: what to run.
         progress: show a progress bar over planners.
         overrides: planner name -> constructor fields replacing the tuned ones
-            (e.g. ``{"sbnc": {"ucb_c": 1.0}}`` for an ablation).
+            (e.g. ``{"sbnc": {"search": Search(UCB(1.0))}}`` for an ablation).
         done: the raw numbers of an earlier, interrupted run of the same config: its
             planners are kept and not planned again.
         on_planner: called with the raw numbers so far after each planner, e.g. to write
@@ -206,7 +208,7 @@ def summarise(raw: dict[str, Any], thetas: list[float]) -> list[dict[str, Any]]:
         for i, theta in enumerate(thetas):
             row: dict[str, Any] = {"theta0": theta}
             for name, finals in raw["final"].items():
-                col = PLANNER_COLUMNS[name]
+                col = column(name)
                 cost = np.asarray(finals[i], dtype=float)
                 search = np.asarray(raw["search_final"][name][i], dtype=float)
                 row[col] = float(np.mean(cost))
@@ -218,7 +220,7 @@ def summarise(raw: dict[str, Any], thetas: list[float]) -> list[dict[str, Any]]:
             rows.append(row)
         average: dict[str, Any] = {"theta0": "Average"}
         for name in raw["final"]:
-            col = PLANNER_COLUMNS[name]
+            col = column(name)
             means = [r[col] for r in rows]
             average[col] = float(np.mean(means))
             average[f"{col}_std"] = float(np.std(means))
@@ -246,7 +248,7 @@ def write_outputs(
     from sbnc.plotting import plot_cost_curves
 
     out_dir.mkdir(parents=True, exist_ok=True)
-    cols = [PLANNER_COLUMNS[n] for n in raw["final"]]
+    cols = [column(n) for n in raw["final"]]
     results = out_dir / "results.json"
     write_json(results, {**meta, "config": {**config.__dict__}, "table": rows, **raw})
     written = [results]
@@ -283,9 +285,9 @@ def write_outputs(
     nominal = thetas.index(NOMINAL_THETA0) if NOMINAL_THETA0 in thetas else 0
     fig3 = out_dir / "fig3.png"
     plot_cost_curves(
-        {PLANNER_COLUMNS[n]: np.asarray(h)[nominal] for n, h in raw["history"].items()},
+        {column(n): np.asarray(h)[nominal] for n, h in raw["history"].items()},
         fig3,
-        finals={PLANNER_COLUMNS[n]: np.asarray(f)[nominal] for n, f in raw["final"].items()},
+        finals={column(n): np.asarray(f)[nominal] for n, f in raw["final"].items()},
         title=f"{config.task}, θ0 = {thetas[nominal]:g} (mean ± std over seeds)",
         log_y=True,
     )
