@@ -20,7 +20,8 @@ import pytest
 import torch
 
 from learning import CheckpointError, CheckpointMismatchError, Prior, load_prior, read_checkpoint
-from learning.checkpoint import MAX_ABS_WEIGHT, make_checkpoint, save_checkpoint
+from learning.checkpoint import make_checkpoint, save_checkpoint
+from learning.checkpoint_schema import MAX_ABS_WEIGHT
 from learning.prior import PriorNet
 from learning.train import fit, make_optimizer
 from sbnc.tasks import get_task
