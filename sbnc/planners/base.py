@@ -38,7 +38,7 @@ from sbnc.planners.state import PlannerState, PlanResult, Proposal
 from sbnc.progress import advance_plan_bar, plan_bar
 from sbnc.rollout import plan_costs
 from sbnc.tasks.base import ModelParams, SimState, Task
-from sbnc.validation import check_int, check_positive
+from sbnc.validation import check_int, check_plan_inputs, check_positive, state_batch_size
 
 Array = jax.Array
 
@@ -203,7 +203,7 @@ class Planner:
         check_int("iterations", iterations, 1)
         if s0_batch is None:
             s0_batch = jax.tree.map(lambda a: a[None], task.initial_state())
-        batch = s0_batch.qpos.shape[0]
+        batch = state_batch_size(task, s0_batch)
         if x0_batch is None:
             x0_batch = jnp.broadcast_to(task.nominal_controls(), (batch, task.num_knots, task.nu))
         if params_batch is None:
@@ -212,6 +212,7 @@ class Planner:
             )
         if noise_level_batch is None:
             noise_level_batch = jnp.full((batch,), self.noise_level, jnp.float32)
+        check_plan_inputs(task, s0_batch, x0_batch, key, keys, noise_level_batch)
         if keys is None:
             if key is None:
                 raise ValueError("plan needs a PRNG key: pass key= or keys=")
