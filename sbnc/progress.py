@@ -36,7 +36,12 @@ def _in_notebook(stream: Any) -> bool:
 
 
 class _Lines:
-    """A text stream that turns tqdm's redraws into whole lines, skipping repeats."""
+    """A text stream that turns tqdm's redraws into whole lines, skipping repeats.
+
+    A line repeats the last one when its count is the same (the text before the timings'
+    ``[``): a bar closing at 100%, or a refresh while nothing advanced, would only print
+    the same count again with a newer elapsed time and a stale estimate.
+    """
 
     def __init__(self, stream: TextIO) -> None:
         self.stream, self.last = stream, None
@@ -44,9 +49,10 @@ class _Lines:
     def write(self, text: str) -> int:
         for part in text.replace("\r", "\n").split("\n"):
             part = part.strip()
-            if part and part != self.last:
+            count = part.split("[", 1)[0].rstrip()
+            if part and count != self.last:
                 self.stream.write(part + "\n")
-                self.last = part
+                self.last = count
         return len(text)
 
     def flush(self) -> None:

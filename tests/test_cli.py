@@ -458,6 +458,9 @@ def test_progress_in_a_log_has_no_cursor_codes(tmp_path):
         [sys.executable, "-m", "sbnc_cli", *argv], capture_output=True, cwd=tmp_path, check=True
     )
     assert b"\x1b[" not in result.stderr and b"\r" not in result.stderr, result.stderr
+    # Each count is printed once: the bar's close at 100% repeats no line.
+    counts = [line.split("[")[0] for line in result.stderr.decode().splitlines() if "|" in line]
+    assert counts and len(counts) == len(set(counts)), counts
 
 
 # ---------------------------------------------------------------------------
