@@ -13,7 +13,7 @@ import pytest
 from sbnc.diagnostics import mjx
 from sbnc.tasks import get_task
 from sbnc.tasks.base import MODELS_DIR, SimState, Trajectory
-from sbnc.tasks.crane import Crane
+from sbnc.tasks.crane import WIDE_RANDOMIZATION, Crane, CraneRandomization
 
 
 @pytest.fixture(scope="module")
@@ -345,7 +345,8 @@ def test_randomize_params_changes_exactly_the_named_fields(task: Crane) -> None:
     model = task.mj_model
     before = _model_arrays(model)
     assert len(before) > 100
-    params = jax.jit(task.randomize_params)(jax.random.PRNGKey(0))
+    # The wide ranges vary every field (the published ones keep the servos' kv and the cable).
+    params = jax.jit(lambda k: task.randomize_params(k, WIDE_RANDOMIZATION))(jax.random.PRNGKey(0))
     assert set(params) == set(task.randomized_fields)
     nominal = task.nominal_params()
     for name, value in params.items():
@@ -413,16 +414,27 @@ def _c_model_with(params: dict, integrator: int) -> mujoco.MjModel:
     return model
 
 
-def test_mjx_step_with_randomized_params_matches_mujoco(task: Crane) -> None:
+# Only the servos' kv, the cable's damping and the hoist's force limit differ from f_sim.
+_SERVOS_AND_CABLE = CraneRandomization(
+    damping=(1.0, 1.0),
+    payload_mass=(1.0, 1.0),
+    kp_offset=(0.0, 0.0),
+    kv=(0.3, 0.3),
+    cable_damping=(1.0, 1.0),
+    hoist_force=(0.15, 0.15),
+)
+
+
+@pytest.mark.parametrize("ranges", [None, _SERVOS_AND_CABLE], ids=["published", "servos"])
+def test_mjx_step_with_randomized_params_matches_mujoco(
+    task: Crane, ranges: CraneRandomization | None
+) -> None:
     # The costs read MJX's sensordata, so the frame sensors must work there, and f_real's
     # parameters must reach MJX's dynamics (through Model.replace, as planners apply them)
     # as they reach the C engine's. Both use Euler here: under implicitfast, MuJoCo C 3.17
     # leaves the cable damping's coupling of the crane's and the payload's kinematic trees
     # out of qDeriv while MJX keeps it, so the engines differ there (~1e-2 m in 20 steps).
-    params = task.randomize_params(jax.random.PRNGKey(5))
-    assert float(params["body_mass"][task.mj_model.body("payload").id]) != pytest.approx(
-        task.mj_model.body("payload").mass[0], rel=0.02
-    )
+    params = task.randomize_params(jax.random.PRNGKey(5), ranges)
     euler = mujoco.mjtIntegrator.mjINT_EULER
     real = _c_model_with(params, euler)
     nominal = _c_model_with(task.nominal_params(), euler)
@@ -456,3 +468,108 @@ def test_goal_error_is_the_payload_distance() -> None:
     task = Crane()
     sens = np.array([0.3, -0.4, 0.0, 1.0, 2.0, 3.0], np.float32)
     assert float(task.goal_error(None, None, sens)) == pytest.approx(0.5, rel=1e-6)
+
+
+# Randomisation ranges ------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("fields", "named"),
+    [
+        ({"damping": (20.0, 0.05)}, "damping has low 20.0 > high 0.05"),
+        ({"payload_mass": (-1.0, 2.0)}, "payload_mass"),
+        ({"payload_mass": (0.0, 2.0)}, "payload_mass"),
+        ({"kv": (float("nan"), 1.0)}, "kv"),
+        ({"hoist_force": (0.5, float("inf"))}, "hoist_force"),
+        ({"cable_damping": (-0.1, 1.0)}, "cable_damping"),
+        ({"kp_offset": (1.0,)}, "kp_offset"),
+        ({"kp_offset": "-5,5"}, "kp_offset"),
+        ({"state_noise_std": -0.01}, "state_noise_std"),
+        ({"state_noise_std": float("nan")}, "state_noise_std"),
+    ],
+)
+def test_randomization_refuses_bad_ranges(fields: dict, named: str) -> None:
+    with pytest.raises(ValueError, match=named) as err:
+        CraneRandomization(**fields)
+    assert "\n" not in str(err.value)
+
+
+def test_randomization_defaults_are_the_published_ranges() -> None:
+    r = CraneRandomization(kp_offset=[-5, 5])
+    assert r == CraneRandomization() and r.kp_offset == (-5.0, 5.0)
+    assert (r.damping, r.payload_mass, r.state_noise_std) == ((0.05, 20.0), (0.5, 2.0), 0.01)
+    assert (r.kv, r.cable_damping, r.hoist_force) == ((1.0, 1.0), (0.0, 0.0), (1.0, 1.0))
+
+
+def _published_draw(task: Crane, key: jax.Array) -> dict[str, jax.Array]:
+    """The published randomisation as drawn before its ranges became an input."""
+    p = task.nominal_params()
+    k_damp, k_mass, k_kp = jax.random.split(key, 3)
+    damping = jax.random.uniform(k_damp, minval=0.05, maxval=20.0)
+    mass = jax.random.uniform(k_mass, minval=0.5, maxval=2.0)
+    kp = p["actuator_gainprm"][:, 0] + jax.random.uniform(k_kp, (task.nu,), minval=-5.0, maxval=5.0)
+    b = task.mj_model.body("payload").id
+    return {
+        "dof_damping": p["dof_damping"] * damping,
+        "body_mass": p["body_mass"].at[b].multiply(mass),
+        "body_inertia": p["body_inertia"].at[b].multiply(mass),
+        "actuator_gainprm": p["actuator_gainprm"].at[:, 0].set(kp),
+        "actuator_biasprm": p["actuator_biasprm"].at[:, 1].set(-kp),
+    }
+
+
+@pytest.mark.parametrize("seed", [0, 1, 7, 123])
+def test_default_ranges_draw_bit_identically_to_the_published_draws(task: Crane, seed: int) -> None:
+    key = jax.random.PRNGKey(seed)
+    before = _published_draw(task, key)
+    nominal = task.nominal_params()
+    for params in (
+        task.randomize_params(key),
+        jax.jit(lambda k: task.randomize_params(k, CraneRandomization()))(key),
+    ):
+        for name in task.randomized_fields:
+            np.testing.assert_array_equal(params[name], before.get(name, nominal[name]), name)
+    state = task.sample_initial_state(key)
+    k_pos, k_vel = jax.random.split(key)
+    noisy = task.state_noise(key, state, CraneRandomization())
+    np.testing.assert_array_equal(noisy.qvel, state.qvel + 0.01 * jax.random.normal(k_vel, (8,)))
+    np.testing.assert_array_equal(
+        noisy.qpos[:5], (state.qpos + 0.01 * jax.random.normal(k_pos, (9,)))[:5]
+    )
+
+
+def test_new_ranges_change_their_fields_only(task: Crane) -> None:
+    ranges = CraneRandomization(kv=(0.5, 2.0), cable_damping=(0.5, 1.5), hoist_force=(0.2, 0.6))
+    keys = jax.random.split(jax.random.PRNGKey(3), 64)
+    draw = jax.jit(jax.vmap(lambda k: task.randomize_params(k, ranges)))
+    params = {k: np.asarray(v, np.float64) for k, v in draw(keys).items()}
+    published = {
+        k: np.asarray(v, np.float64) for k, v in jax.vmap(task.randomize_params)(keys).items()
+    }
+    model = task.mj_model
+
+    kv = params["actuator_biasprm"][:, :, 2] / model.actuator_biasprm[None, :, 2]
+    assert np.all((kv >= 0.5 - 1e-5) & (kv <= 2.0 + 1e-5))
+    assert kv.min() < 0.7 and kv.max() > 1.7
+    assert np.abs(kv[:, 0] - kv[:, 1]).max() > 0.5, "one multiplier per servo"
+    cable = params["tendon_damping"][:, model.tendon("cable").id]
+    assert np.all((cable >= 0.5 - 1e-6) & (cable <= 1.5 + 1e-6)) and np.ptp(cable) > 0.5
+    force = params["actuator_forcerange"][:, model.actuator("hoist").id, 0] / -10.0
+    assert np.all((force >= 0.2 - 1e-6) & (force <= 0.6 + 1e-6)) and np.ptp(force) > 0.2
+    np.testing.assert_array_equal(params["actuator_forcerange"][:, :, 1], 0.0)
+    # The published fields draw what the published ranges draw from the same keys.
+    for name in ("dof_damping", "body_mass", "body_inertia", "actuator_gainprm"):
+        np.testing.assert_array_equal(params[name], published[name], name)
+    np.testing.assert_array_equal(
+        params["actuator_biasprm"][:, :, :2], published["actuator_biasprm"][:, :, :2]
+    )
+
+
+def test_state_noise_std_comes_from_the_ranges(task: Crane) -> None:
+    state = task.initial_state()
+    keys = jax.random.split(jax.random.PRNGKey(0), 512)
+    for std in (0.0, 0.05):
+        ranges = CraneRandomization(state_noise_std=std)
+        noisy = jax.vmap(lambda k, r=ranges: task.state_noise(k, state, r))(keys)
+        dv = np.asarray(noisy.qvel - state.qvel)
+        assert np.std(dv) == pytest.approx(std, rel=0.1, abs=1e-9)

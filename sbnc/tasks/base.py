@@ -273,14 +273,27 @@ class Task(metaclass=_FrozenAfterInit):
             for name in self.randomized_fields
         }
 
-    def randomize_params(self, key: Array) -> ModelParams:
-        """Draw one randomised parameter set (f_real); the nominal task has none."""
-        del key
+    def randomize_params(self, key: Array, ranges: Any = None) -> ModelParams:
+        """Draw one randomised parameter set (f_real); the nominal task has none.
+
+        Args:
+            key: PRNG key.
+            ranges: the task's randomisation ranges (the crane's ``CraneRandomization``);
+                None for its published ones. A task whose randomisation is fixed (every
+                task but the crane) ignores it.
+        """
+        del key, ranges
         return self.nominal_params()
 
-    def state_noise(self, key: Array, state: SimState) -> SimState:
-        """Perturb a state estimate; the default adds no noise."""
-        del key
+    def state_noise(self, key: Array, state: SimState, ranges: Any = None) -> SimState:
+        """Perturb a state estimate; the default adds no noise.
+
+        Args:
+            key: PRNG key.
+            state: the true state.
+            ranges: as for :meth:`randomize_params` (the crane's sets the noise's std).
+        """
+        del key, ranges
         return state
 
     def __repr__(self) -> str:

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import math
+from dataclasses import dataclass, fields
+
 import jax
 import jax.numpy as jnp
 import mujoco
@@ -10,15 +13,93 @@ import numpy as np
 from sbnc.tasks.base import Array, ModelParams, SimState, Task
 from sbnc.tasks.geometry import quat_mul, quat_to_mat, rotate
 
-# The published randomisation defaults of the crane experiment.
-DAMPING_RANGE = (0.05, 20.0)
-"""One multiplier for every dof's damping."""
-PAYLOAD_MASS_RANGE = (0.5, 2.0)
-"""One multiplier for the payload's mass and inertia."""
-KP_OFFSET_RANGE = (-5.0, 5.0)
-"""Additive offset on each actuator's kp, drawn per actuator."""
-STATE_NOISE_STD = 0.01
-"""Standard deviation of the state-estimate noise on qpos and qvel."""
+Range = tuple[float, float]
+"""A uniform range (low, high); low == high fixes the value."""
+
+
+@dataclass(frozen=True)
+class CraneRandomization:
+    """The crane's domain randomisation: the ranges f_real is drawn from, and estimate noise.
+
+    Every range is sampled uniformly. The defaults are the published ones (damping, payload
+    mass, kp, state noise); the other fields default to the nominal model.
+
+    Attributes:
+        damping: one multiplier for every dof's damping. The published U[0.05, 20] scales
+            the joints' damping of 1e-4 (crane.xml's default), so it changes nearly
+            nothing: the servos' own damping (``kv``, 1.8-33) is 10^4-10^5 times larger.
+        payload_mass: one multiplier for the payload's mass and inertia (> 0).
+        kp_offset: an additive offset on each servo's kp (slew 10, luff 100, hoist 10),
+            drawn per actuator; the position bias follows it (-kp), so each stays a servo.
+        kv: a multiplier of each servo's velocity gain (``actuator_biasprm[:, 2]``, the
+            servo damping of ``dampratio="1"``), drawn per actuator.
+        cable_damping: damping (N s/m) added to the cable tendon, nominally 0 (the hoist
+            servo's own damping is 1.8).
+        hoist_force: a multiplier of the hoist's force limit, nominally 10 N of pull
+            against a payload of ~1 N.
+        state_noise_std: standard deviation of the noise on a state estimate's qpos and
+            qvel.
+
+    Raises:
+        ValueError: on construction, naming the field, for a range that is not two finite
+            numbers with low <= high, a negative multiplier or damping, a payload mass
+            multiplier that is not positive, or a negative or non-finite noise std.
+    """
+
+    damping: Range = (0.05, 20.0)
+    payload_mass: Range = (0.5, 2.0)
+    kp_offset: Range = (-5.0, 5.0)
+    kv: Range = (1.0, 1.0)
+    cable_damping: Range = (0.0, 0.0)
+    hoist_force: Range = (1.0, 1.0)
+    state_noise_std: float = 0.01
+
+    def __post_init__(self) -> None:
+        for field in fields(self):
+            value = getattr(self, field.name)
+            if field.name == "state_noise_std":
+                if not (_is_number(value) and math.isfinite(value) and value >= 0):
+                    raise ValueError(f"state_noise_std must be finite and >= 0, got {value!r}")
+                object.__setattr__(self, field.name, float(value))
+                continue
+            if not (
+                isinstance(value, tuple | list)
+                and len(value) == 2
+                and all(_is_number(v) and math.isfinite(v) for v in value)
+            ):
+                raise ValueError(
+                    f"{field.name} must be two finite numbers (low, high), got {value!r}"
+                )
+            low, high = value
+            if low > high:
+                raise ValueError(f"{field.name} has low {low} > high {high}")
+            if field.name == "payload_mass" and low <= 0:
+                raise ValueError(f"payload_mass multipliers must be > 0, got low {low}")
+            if field.name != "kp_offset" and low < 0:
+                raise ValueError(f"{field.name} must be >= 0, got low {low}")
+            # Stored as a tuple of floats, so equal ranges compare and serialise alike.
+            object.__setattr__(self, field.name, (float(low), float(high)))
+
+
+def _is_number(value: object) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool)
+
+
+def _uniform(key: Array, bounds: Range, shape: tuple[int, ...] = ()) -> Array:
+    return jax.random.uniform(key, shape, minval=bounds[0], maxval=bounds[1])
+
+
+WIDE_RANDOMIZATION = CraneRandomization(
+    payload_mass=(0.25, 3.0),
+    kp_offset=(-7.0, 7.0),
+    kv=(0.5, 2.0),
+    cable_damping=(0.0, 1.0),
+    hoist_force=(0.5, 1.0),
+)
+"""Wider than the published ranges in every field but the (ineffective) joint damping and
+the noise: f_real out of the published distribution, for out-of-distribution evaluation."""
+
+
 VELOCITY_WEIGHT = 0.1
 """Weight of |v_payload|^2 in the cost."""
 
@@ -68,6 +149,8 @@ class Crane(Task):
         "body_inertia",
         "actuator_gainprm",
         "actuator_biasprm",
+        "tendon_damping",
+        "actuator_forcerange",
     )
 
     def __init__(self, num_knots: int = 8, steps_per_knot: int = 20) -> None:
@@ -88,6 +171,8 @@ class Crane(Task):
         self._luff_adr = int(m.jnt_qposadr[m.joint("luff").id])
         self._payload_adr = int(m.jnt_qposadr[m.joint("payload").id])
         self._payload_body = int(m.body("payload").id)
+        self._cable = int(m.tendon("cable").id)
+        self._hoist = int(m.actuator("hoist").id)
 
         # The boom tip's position is analytic in (slew, luff): read the joint anchors and
         # axes and the tip at slew = luff = 0 from a forward pass, so the geometry lives
@@ -231,15 +316,20 @@ class Crane(Task):
         qpos = jnp.where(valid[pick], qpos, nominal.qpos)
         return SimState(qpos.astype(jnp.float32), jnp.zeros_like(nominal.qvel))
 
-    def state_noise(self, key: Array, state: SimState) -> SimState:
-        """Add 0.01 N(0, 1) to qpos and qvel, keeping the payload quaternion unit."""
+    def state_noise(
+        self, key: Array, state: SimState, ranges: CraneRandomization | None = None
+    ) -> SimState:
+        """Add ``state_noise_std`` N(0, 1) to qpos and qvel, keeping the payload quaternion unit.
+
+        Args:
+            key: PRNG key.
+            state: the true state.
+            ranges: the randomisation; None for the published one (std 0.01).
+        """
+        std = (ranges or CraneRandomization()).state_noise_std
         k_pos, k_vel = jax.random.split(key)
-        qpos = state.qpos + STATE_NOISE_STD * jax.random.normal(
-            k_pos, state.qpos.shape, state.qpos.dtype
-        )
-        qvel = state.qvel + STATE_NOISE_STD * jax.random.normal(
-            k_vel, state.qvel.shape, state.qvel.dtype
-        )
+        qpos = state.qpos + std * jax.random.normal(k_pos, state.qpos.shape, state.qpos.dtype)
+        qvel = state.qvel + std * jax.random.normal(k_vel, state.qvel.shape, state.qvel.dtype)
         quat = qpos[..., self._payload_adr + 3 : self._payload_adr + 7]
         quat = quat / jnp.linalg.norm(quat, axis=-1, keepdims=True)
         qpos = qpos.at[..., self._payload_adr + 3 : self._payload_adr + 7].set(quat)
@@ -247,34 +337,44 @@ class Crane(Task):
 
     # Domain randomisation --------------------------------------------------
 
-    def randomize_params(self, key: Array) -> ModelParams:
-        """Draw f_real with the published defaults (all multipliers uniform).
+    def randomize_params(self, key: Array, ranges: CraneRandomization | None = None) -> ModelParams:
+        """Draw f_real from ``ranges`` (all uniform; see :class:`CraneRandomization`).
 
-        Every dof's damping is scaled by one U[0.05, 20] multiplier; the payload's mass and
-        inertia by one U[0.5, 2] multiplier; each actuator's kp is shifted by its own
-        U[-5, 5], with the position bias set to -kp so each stays a position servo (its
-        velocity term, the nominal damping, is kept).
+        Every dof's damping is scaled by one multiplier; the payload's mass and inertia by
+        another; each actuator's kp is shifted by its own offset, with the position bias set
+        to -kp so each stays a position servo, and its kv scaled by its own multiplier; the
+        cable tendon gets a damping and the hoist's force limit a multiplier.
+
+        The published fields' draws use ``split(key, 3)`` and the others keys folded in
+        from ``key``, so with the published ranges a key draws what it drew before the
+        other fields existed (the nominal values for those).
 
         Args:
             key: PRNG key.
+            ranges: the randomisation; None for the published one.
 
         Returns:
             Full arrays of ``randomized_fields``, shaped as ``nominal_params()``.
         """
+        r = ranges or CraneRandomization()
         p = self.nominal_params()
         k_damp, k_mass, k_kp = jax.random.split(key, 3)
-        damping = jax.random.uniform(k_damp, minval=DAMPING_RANGE[0], maxval=DAMPING_RANGE[1])
-        mass = jax.random.uniform(
-            k_mass, minval=PAYLOAD_MASS_RANGE[0], maxval=PAYLOAD_MASS_RANGE[1]
-        )
-        kp = p["actuator_gainprm"][:, 0] + jax.random.uniform(
-            k_kp, (self.nu,), minval=KP_OFFSET_RANGE[0], maxval=KP_OFFSET_RANGE[1]
-        )
-        b = self._payload_body
+        k_kv, k_cable, k_force = (jax.random.fold_in(key, i) for i in (3, 4, 5))
+        damping = _uniform(k_damp, r.damping)
+        mass = _uniform(k_mass, r.payload_mass)
+        kp = p["actuator_gainprm"][:, 0] + _uniform(k_kp, r.kp_offset, (self.nu,))
+        kv = _uniform(k_kv, r.kv, (self.nu,))
+        b, hoist = self._payload_body, self._hoist
         return {
             "dof_damping": p["dof_damping"] * damping,
             "body_mass": p["body_mass"].at[b].multiply(mass),
             "body_inertia": p["body_inertia"].at[b].multiply(mass),
             "actuator_gainprm": p["actuator_gainprm"].at[:, 0].set(kp),
-            "actuator_biasprm": p["actuator_biasprm"].at[:, 1].set(-kp),
+            "actuator_biasprm": p["actuator_biasprm"].at[:, 1].set(-kp).at[:, 2].multiply(kv),
+            "tendon_damping": p["tendon_damping"]
+            .at[self._cable]
+            .add(_uniform(k_cable, r.cable_damping)),
+            "actuator_forcerange": p["actuator_forcerange"]
+            .at[hoist]
+            .multiply(_uniform(k_force, r.hoist_force)),
         }

@@ -13,6 +13,8 @@ penalise it steeply for leaving the grasp region.
 
 from __future__ import annotations
 
+from typing import Any
+
 import jax
 import jax.numpy as jnp
 import mujoco
@@ -152,8 +154,9 @@ class CubeRotation(Task):
         qpos = qpos.at[self._quat_idx].set(quat_mul(yaw_quat(yaw), qpos[self._quat_idx]))
         return SimState(qpos, jnp.zeros(self.mj_model.nv, jnp.float32))
 
-    def state_noise(self, key: Array, state: SimState) -> SimState:
+    def state_noise(self, key: Array, state: SimState, ranges: Any = None) -> SimState:
         """Configuration noise 0.005·N(0, 1) on qpos, the cube's quaternion kept unit length."""
+        del ranges  # this task's randomisation is fixed
         qpos = state.qpos + 0.005 * jax.random.normal(key, state.qpos.shape, state.qpos.dtype)
         quat = qpos[..., self._quat_idx]
         quat = quat / jnp.linalg.norm(quat, axis=-1, keepdims=True)
@@ -161,11 +164,12 @@ class CubeRotation(Task):
 
     # Domain randomisation --------------------------------------------------
 
-    def randomize_params(self, key: Array) -> ModelParams:
+    def randomize_params(self, key: Array, ranges: Any = None) -> ModelParams:
         """Scale every geom's sliding friction by its own draw from U[0.5, 2].
 
         Torsional and rolling friction (columns 1 and 2) keep their nominal values.
         """
+        del ranges  # this task's randomisation is fixed
         friction = self.nominal_params()["geom_friction"]
         scale = jax.random.uniform(key, (friction.shape[0],), minval=0.5, maxval=2.0)
         return {"geom_friction": friction.at[:, 0].multiply(scale)}

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import jax
 import jax.numpy as jnp
 
@@ -45,8 +47,9 @@ class Pendulum(Task):
             jax.random.uniform(k2, (1,), minval=-0.5, maxval=0.5),
         )
 
-    def randomize_params(self, key: Array) -> ModelParams:
+    def randomize_params(self, key: Array, ranges: Any = None) -> ModelParams:
         """Damping scaled by U[0.5, 2] and mass by U[0.8, 1.2]."""
+        del ranges  # this task's randomisation is fixed
         k1, k2 = jax.random.split(key)
         nominal = self.nominal_params()
         damping = jax.random.uniform(k1, (), minval=0.5, maxval=2.0)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -72,7 +74,8 @@ class PointMass(Task):
         s = self.initial_state()
         return SimState(s.qpos + 0.05 * jax.random.normal(key, (2,)), s.qvel)
 
-    def randomize_params(self, key: Array) -> ModelParams:
+    def randomize_params(self, key: Array, ranges: Any = None) -> ModelParams:
         """Damping scaled by U[0.5, 2]."""
+        del ranges  # this task's randomisation is fixed
         scale = jax.random.uniform(key, (), minval=0.5, maxval=2.0)
         return {"dof_damping": self.nominal_params()["dof_damping"] * scale}
