@@ -24,6 +24,8 @@ from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
+from sbnc.tasks.crane import PUBLISHED_RANDOMIZATION, CraneRandomization
+
 POLICIES = ("pi_LM", "pi_SBPC", "pi_SBPC+LM")
 
 
@@ -39,6 +41,9 @@ class Sim2RealConfig:
         samples: N of SBNC (None: the task's tuned value).
         randomize: draw f_real with the task's randomisation; False makes f_real = f_sim.
         state_noise: add the task's state-estimate noise to what the policies observe.
+        randomization: the crane's ranges of f_real and its estimate noise's std (the
+            published ones by default, whose damping range scales a joint damping of 1e-4
+            and so changes nearly nothing); the other tasks' randomisations are fixed.
         mpc_steps: control steps of a closed-loop episode (0 skips closed loop).
         mpc_iterations: SBNC iterations per replan in closed loop.
         seed: seeds f_real, the held-out states and the planners' keys.
@@ -52,6 +57,7 @@ class Sim2RealConfig:
     samples: int | None = None
     randomize: bool = True
     state_noise: bool = False
+    randomization: CraneRandomization = PUBLISHED_RANDOMIZATION
     mpc_steps: int = 20
     mpc_iterations: int = 5
     seed: int = 1000
@@ -68,8 +74,8 @@ PRESETS: dict[str, Sim2RealConfig] = {
 }
 
 
-def draw_f_real(task, key, models: int, randomize: bool):
-    """M parameter sets: randomised draws, or M copies of the nominal (f_sim) values."""
+def draw_f_real(task, key, models: int, randomize: bool, ranges: Any = None):
+    """M parameter sets: draws from ``ranges``, or M copies of the nominal (f_sim) values."""
     import jax
     import jax.numpy as jnp
 
@@ -77,7 +83,7 @@ def draw_f_real(task, key, models: int, randomize: bool):
         return jax.tree.map(
             lambda a: jnp.broadcast_to(a, (models, *a.shape)), task.nominal_params()
         )
-    return jax.vmap(task.randomize_params)(jax.random.split(key, models))
+    return jax.vmap(lambda k: task.randomize_params(k, ranges))(jax.random.split(key, models))
 
 
 def evaluate(
@@ -114,7 +120,8 @@ def evaluate(
     k_models, k_states, k_noise, k_plan, k_mpc = jax.random.split(
         jax.random.PRNGKey(config.seed), 5
     )
-    real = draw_f_real(task, k_models, m, config.randomize)
+    ranges = config.randomization
+    real = draw_f_real(task, k_models, m, config.randomize, ranges)
     # Run b = (model b // S, state b % S).
     params = jax.tree.map(lambda a: jnp.repeat(a, s, axis=0), real)
     s0 = jax.tree.map(
@@ -122,7 +129,9 @@ def evaluate(
     )
     observed = s0
     if config.state_noise:
-        observed = jax.vmap(task.state_noise)(jax.random.split(k_noise, m * s), s0)
+        observed = jax.vmap(lambda k, x: task.state_noise(k, x, ranges))(
+            jax.random.split(k_noise, m * s), s0
+        )
     overrides = {} if config.samples is None else {"num_samples": config.samples}
     planner = make_planner("sbnc", task_name, **overrides)
     keys = jax.random.split(k_plan, m * s)
@@ -173,7 +182,7 @@ def evaluate(
             if not config.state_noise:
                 return states
             noise_keys = jax.random.split(jax.random.fold_in(k_noise, t + 1), m * s)
-            return jax.vmap(task.state_noise)(noise_keys, states)
+            return jax.vmap(lambda k, x: task.state_noise(k, x, ranges))(noise_keys, states)
 
         def prior_plan(t: int, seen, shifted):
             del t, shifted

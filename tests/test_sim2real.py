@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import json
+from dataclasses import asdict
 
 import jax
 import numpy as np
@@ -14,6 +15,7 @@ from learning import Prior
 from learning.checkpoint import make_checkpoint, save_checkpoint
 from sbnc.rollout import open_loop_cost
 from sbnc.tasks import get_task
+from sbnc.tasks.crane import PUBLISHED_RANDOMIZATION, CraneRandomization
 from sbnc_cli import main
 from sim2real.evaluate import POLICIES, Sim2RealConfig, draw_f_real, evaluate
 
@@ -168,3 +170,39 @@ def test_bad_input_is_refused_before_the_evaluation(
     code, err = _run(["sim2real", "--checkpoint", str(checkpoint), *flags], capsys)
     assert code == 2 and len(err.strip().splitlines()) == 1, err
     assert needle in err
+
+
+def test_f_real_and_the_estimate_noise_follow_the_configured_ranges(tmp_path):
+    crane = get_task("crane")
+    path = tmp_path / "crane.pt"
+    save_checkpoint(path, make_checkpoint(Prior.zero(crane, hidden=(8,), seed=0), iteration=1))
+    key = jax.random.PRNGKey(2)
+    published = draw_f_real(crane, key, 3, randomize=True)
+    for i, k in enumerate(jax.random.split(key, 3)):
+        for name, value in crane.randomize_params(k).items():
+            np.testing.assert_array_equal(published[name][i], value)
+    weak = CraneRandomization(kv=(0.3, 0.3), hoist_force=(0.15, 0.15), state_noise_std=0.05)
+    drawn = draw_f_real(crane, key, 3, randomize=True, ranges=weak)
+    kv = np.asarray(drawn["actuator_biasprm"][:, :, 2] / published["actuator_biasprm"][:, :, 2])
+    np.testing.assert_allclose(kv, 0.3, rtol=1e-6)
+
+    def run(ranges):
+        config = Sim2RealConfig(
+            checkpoint=str(path),
+            models=2,
+            states=2,
+            iterations=1,
+            samples=2,
+            state_noise=True,
+            randomization=ranges,
+            mpc_steps=0,
+            backend="c",
+        )
+        return evaluate(config, progress=False)
+
+    default, changed = run(PUBLISHED_RANDOMIZATION), run(weak)
+    assert json.loads(json.dumps(changed["config"]))["randomization"]["kv"] == [0.3, 0.3]
+    assert default["config"]["randomization"] == asdict(PUBLISHED_RANDOMIZATION)
+    # The zero prior's plan is the nominal one: its cost differs only through f_real.
+    lm, lm_weak = (np.asarray(r["final_all"]["pi_LM"]) for r in (default, changed))
+    assert np.abs(lm - lm_weak).min() > 1e-3

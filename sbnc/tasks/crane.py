@@ -89,6 +89,9 @@ def _uniform(key: Array, bounds: Range, shape: tuple[int, ...] = ()) -> Array:
     return jax.random.uniform(key, shape, minval=bounds[0], maxval=bounds[1])
 
 
+PUBLISHED_RANDOMIZATION = CraneRandomization()
+"""The crane experiment's published randomisation (the defaults)."""
+
 WIDE_RANDOMIZATION = CraneRandomization(
     payload_mass=(0.25, 3.0),
     kp_offset=(-7.0, 7.0),
@@ -326,7 +329,7 @@ class Crane(Task):
             state: the true state.
             ranges: the randomisation; None for the published one (std 0.01).
         """
-        std = (ranges or CraneRandomization()).state_noise_std
+        std = (ranges or PUBLISHED_RANDOMIZATION).state_noise_std
         k_pos, k_vel = jax.random.split(key)
         qpos = state.qpos + std * jax.random.normal(k_pos, state.qpos.shape, state.qpos.dtype)
         qvel = state.qvel + std * jax.random.normal(k_vel, state.qvel.shape, state.qvel.dtype)
@@ -356,7 +359,7 @@ class Crane(Task):
         Returns:
             Full arrays of ``randomized_fields``, shaped as ``nominal_params()``.
         """
-        r = ranges or CraneRandomization()
+        r = ranges or PUBLISHED_RANDOMIZATION
         p = self.nominal_params()
         k_damp, k_mass, k_kp = jax.random.split(key, 3)
         k_kv, k_cable, k_force = (jax.random.fold_in(key, i) for i in (3, 4, 5))
