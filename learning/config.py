@@ -1,7 +1,7 @@
 """Self-play run configuration and its presets: the one place the run's sizes are set.
 
-Only the standard library and the task/planner name tables are imported, so the command
-line can list presets without loading PyTorch.
+Only the standard library, the task/planner name tables and the crane's randomisation
+ranges are imported, so the command line can list presets without loading PyTorch.
 """
 
 from __future__ import annotations
@@ -13,6 +13,7 @@ from typing import Any
 
 from sbnc.planners import PLANNER_NAMES
 from sbnc.tasks import TASK_NAMES
+from sbnc.tasks.crane import PUBLISHED_RANDOMIZATION, WIDE_RANDOMIZATION, CraneRandomization
 
 
 @dataclass(frozen=True)
@@ -38,6 +39,14 @@ class SelfPlayConfig:
         val_fraction: share of each dataset held out for validation.
         seed: the run's seed (>= 0); every random stream derives from it.
         backend: rollout backend name; None for the planners' default.
+        randomize: plan the self-play data under randomised f_sim, each state under its own
+            draw from ``randomization`` (False: every state under the nominal model).
+        randomization: the crane's ranges for ``randomize`` (the published ones by
+            default; their damping range scales a joint damping of 1e-4, so it changes
+            nearly nothing); the other tasks' randomisations are fixed.
+        ood_randomization: the ranges of the out-of-distribution evaluation's f_real
+            (one draw per held-out state), by default wider than the published ones in
+            payload mass, kp, the servos' kv, the cable's damping and the hoist's force.
         ddp: train the prior data-parallel (PyTorch DDP) over every GPU when it is on a
             GPU and several are visible; an execution setting, since the weights match
             single-device training up to float rounding.
@@ -61,6 +70,9 @@ class SelfPlayConfig:
     val_fraction: float = 0.1
     seed: int = 0
     backend: str | None = None
+    randomize: bool = False
+    randomization: CraneRandomization = PUBLISHED_RANDOMIZATION
+    ood_randomization: CraneRandomization = WIDE_RANDOMIZATION
     ddp: bool = True
 
     def __post_init__(self) -> None:

@@ -26,7 +26,7 @@ from sbnc.io import write_atomic
 from sbnc.outputs import one_line
 from sbnc.planners import Planner
 from sbnc.progress import bar
-from sbnc.tasks import SimState, Task
+from sbnc.tasks import ModelParams, SimState, Task
 
 
 class Plans(NamedTuple):
@@ -54,6 +54,7 @@ def plan_states(
     backend: Backend | None = None,
     desc: str | None = None,
     devices: Sequence[jax.Device] | None = None,
+    params: ModelParams | None = None,
 ) -> Plans:
     """Plan every state with ``planner`` warm-started from ``prior``, chunk by chunk.
 
@@ -69,6 +70,8 @@ def plan_states(
         desc: progress-bar label; None hides the bar.
         devices: the devices each chunk is sharded over (see ``Planner.plan``); default
             every local device. ``batch_size`` need not be a multiple of their number.
+        params: model parameters per state (leading axis B) to plan under; None for the
+            nominal model f_sim.
 
     Returns:
         Host arrays with batch axis B.
@@ -83,11 +86,13 @@ def plan_states(
         positions = np.arange(start, start + batch_size)
         idx = jnp.asarray(np.where(positions < total, positions, start))
         chunk = jax.tree.map(lambda a, idx=idx: a[idx], s0)
+        chunk_params = None if params is None else jax.tree.map(lambda a, idx=idx: a[idx], params)
         result = planner.plan(
             task,
             chunk,
             warm_start(prior, task, chunk),
             iterations=iterations,
+            params_batch=chunk_params,
             backend=backend,
             keys=keys[idx],
             devices=devices,

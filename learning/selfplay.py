@@ -3,7 +3,8 @@
 For l = 1 ... N_l:
 
 1. draw N_D initial states from rho and plan each with pi_SBPC+LM^{l-1} (the planner,
-   SBNC by default, warm-started from the current prior) under f_sim;
+   SBNC by default, warm-started from the current prior) under f_sim: the nominal model,
+   or with ``randomize`` a model per state drawn from the configured ranges;
 2. regress the prior onto the planned sequences (on D^l alone, or on D^1 u ... u D^l
    when ``aggregate`` is set);
 3. evaluate on a fixed set of held-out states; write the dataset, the checkpoints and
@@ -18,6 +19,10 @@ Evaluation, on the same held-out states and planner keys every iteration:
   prior (the zero prior of eq. (11)) on that state, measured once at l = 0. A state that
   never reaches it counts as ``planner_iterations + 1``; ``heldout/reached_fraction``
   is the share that do. At l = 0 the threshold is reached by construction.
+
+The same four metrics under ``ood/`` are measured on the same states and keys under
+f_real out of distribution: one model per held-out state drawn (once per run) from
+``ood_randomization``, the threshold being the zero prior's final cost there.
 
 Run folder layout::
 
@@ -62,14 +67,14 @@ from sbnc.outputs import run_folder_lock
 from sbnc.planners import make_planner
 from sbnc.progress import bar as progress_bar
 from sbnc.rollout import open_loop_cost
-from sbnc.tasks import SimState, Task, get_task
+from sbnc.tasks import ModelParams, SimState, Task, get_task
 
 STATS_STATES = 4096
 """Draws from rho that fix the prior's input normalisation at l = 0. rho does not change
 over the run, so the statistics are computed once rather than per dataset."""
 
 # Purposes of the PRNG streams derived from (seed, l); fixed so that runs stay comparable.
-_STATES, _PLAN, _SPLIT, _TRAIN, _INIT, _EVAL_STATES, _EVAL_PLAN, _STATS = range(8)
+_STATES, _PLAN, _SPLIT, _TRAIN, _INIT, _EVAL_STATES, _EVAL_PLAN, _STATS, _PARAMS, _OOD = range(10)
 
 BEST_METRIC = "heldout/prior_cost"
 """The metric (lower is better) that picks ``best.pt``."""
@@ -241,7 +246,24 @@ class SelfPlay:
             _key(self.config.seed, 0, _EVAL_STATES), self.config.eval_states
         )
 
-    def _plan(self, prior: Prior, s0: SimState, key: jax.Array, desc: str):
+    @cached_property
+    def ood_params(self) -> ModelParams:
+        """The out-of-distribution f_real of each held-out state (drawn once per run)."""
+        return self._draw_params(
+            _key(self.config.seed, 0, _OOD), self.config.eval_states, self.config.ood_randomization
+        )
+
+    def _draw_params(self, key: jax.Array, num: int, ranges: Any) -> ModelParams:
+        return jax.vmap(lambda k: self.task.randomize_params(k, ranges))(jax.random.split(key, num))
+
+    def _plan(
+        self,
+        prior: Prior,
+        s0: SimState,
+        key: jax.Array,
+        desc: str,
+        params: ModelParams | None = None,
+    ):
         return plan_states(
             self.planner,
             self.task,
@@ -252,25 +274,39 @@ class SelfPlay:
             self.config.batch_size,
             backend=self.backend,
             desc=desc if self.progress else None,
+            params=params,
         )
 
-    def _evaluate(self, prior: Prior, threshold: np.ndarray | None) -> tuple[dict, np.ndarray]:
-        """Held-out metrics of ``prior``; with no threshold yet, this run defines it."""
-        s0 = self.eval_states
-        prior_cost = np.asarray(
-            open_loop_cost(self.task, s0, prior(self.task.state_vector(s0)), backend=self.backend)
-        )
-        plans = self._plan(prior, s0, _key(self.config.seed, 0, _EVAL_PLAN), "evaluate")
-        if threshold is None:
-            threshold = plans.cost_history[:, -1]
-        steps = iterations_to_threshold(plans.cost_history, threshold)
-        metrics = {
-            "heldout/prior_cost": float(np.mean(prior_cost)),
-            "heldout/hybrid_cost": float(np.mean(plans.cost)),
-            "heldout/iterations_to_threshold": float(np.mean(steps)),
-            "heldout/reached_fraction": float(np.mean(steps <= plans.cost_history.shape[1])),
-        }
-        return metrics, threshold
+    def _evaluate(
+        self, prior: Prior, thresholds: dict[str, np.ndarray] | None
+    ) -> tuple[dict, dict[str, np.ndarray]]:
+        """Held-out metrics of ``prior`` under f_sim and out of distribution.
+
+        With no thresholds yet (the zero prior), this evaluation defines them.
+        """
+        s0, metrics, measured = self.eval_states, {}, {}
+        x = prior(self.task.state_vector(s0))
+        for group, params in (("heldout", None), ("ood", self.ood_params)):
+            prior_cost = np.asarray(
+                open_loop_cost(self.task, s0, x, backend=self.backend, params_batch=params)
+            )
+            plans = self._plan(
+                prior, s0, _key(self.config.seed, 0, _EVAL_PLAN), f"evaluate {group}", params
+            )
+            threshold = plans.cost_history[:, -1] if thresholds is None else thresholds[group]
+            measured[group] = threshold
+            steps = iterations_to_threshold(plans.cost_history, threshold)
+            metrics.update(
+                {
+                    f"{group}/prior_cost": float(np.mean(prior_cost)),
+                    f"{group}/hybrid_cost": float(np.mean(plans.cost)),
+                    f"{group}/iterations_to_threshold": float(np.mean(steps)),
+                    f"{group}/reached_fraction": float(
+                        np.mean(steps <= plans.cost_history.shape[1])
+                    ),
+                }
+            )
+        return metrics, measured
 
     def _save(
         self,
@@ -340,10 +376,11 @@ class SelfPlay:
             )
             optimizer = make_optimizer(prior.net, cfg.learning_rate)
             start = time.perf_counter()
-            metrics, threshold = self._evaluate(prior, None)
+            metrics, thresholds = self._evaluate(prior, None)
             metrics["time/eval_s"] = time.perf_counter() - start
             run_state = {
-                "threshold": torch.from_numpy(threshold),
+                "threshold": torch.from_numpy(thresholds["heldout"]),
+                "ood_threshold": torch.from_numpy(thresholds["ood"]),
                 "history": [metrics],
                 "best_iteration": 0,
                 "best_value": metrics[BEST_METRIC],
@@ -354,7 +391,10 @@ class SelfPlay:
             optimizer = make_optimizer(prior.net, cfg.learning_rate)
             optimizer.load_state_dict(self.resumed["optimizer"])
             run_state = self.resumed["run_state"]
-            threshold = run_state["threshold"].numpy()
+            thresholds = {
+                "heldout": run_state["threshold"].numpy(),
+                "ood": run_state["ood_threshold"].numpy(),
+            }
             done = int(self.resumed["iteration"])
             if self.resume_path.name != "latest.pt":
                 # The interrupted run wrote this iteration's checkpoint but not the
@@ -389,7 +429,7 @@ class SelfPlay:
                 total=cfg.learning_iterations,
             )
             for iteration in bar:
-                metrics = self._iteration(iteration, prior, optimizer, threshold, epoch_writer)
+                metrics = self._iteration(iteration, prior, optimizer, thresholds, epoch_writer)
                 run_state["history"].append(metrics)
                 is_best = metrics[BEST_METRIC] < run_state["best_value"]
                 if is_best:
@@ -413,7 +453,7 @@ class SelfPlay:
         iteration: int,
         prior: Prior,
         optimizer: torch.optim.Optimizer,
-        threshold: np.ndarray,
+        thresholds: dict[str, np.ndarray],
         epoch_writer: Any,
     ) -> dict[str, float]:
         """Learning iteration l: dataset D^l, regression, evaluation. Returns its metrics."""
@@ -422,7 +462,13 @@ class SelfPlay:
         s0 = task.sample_initial_states(
             _key(cfg.seed, iteration, _STATES), cfg.states_per_iteration
         )
-        plans = self._plan(prior, s0, _key(cfg.seed, iteration, _PLAN), f"plan D^{iteration}")
+        params = None
+        if cfg.randomize:
+            key = _key(cfg.seed, iteration, _PARAMS)
+            params = self._draw_params(key, cfg.states_per_iteration, cfg.randomization)
+        plans = self._plan(
+            prior, s0, _key(cfg.seed, iteration, _PLAN), f"plan D^{iteration}", params
+        )
         dataset = Dataset(
             states=np.asarray(task.state_vector(s0)),
             plans=plans.best_x,
@@ -469,7 +515,7 @@ class SelfPlay:
         train_s = time.perf_counter() - start
 
         start = time.perf_counter()
-        metrics, _ = self._evaluate(prior, threshold)
+        metrics, _ = self._evaluate(prior, thresholds)
         metrics.update(
             {
                 "loss/train": result.train_loss,
@@ -499,7 +545,8 @@ def _describe(iteration: int, metrics: dict[str, float]) -> str:
         f"{metrics['loss/val']:.4g}, dataset cost {metrics['dataset/planned_cost']:.4g}, "
         f"prior cost {metrics['heldout/prior_cost']:.4g}, hybrid cost "
         f"{metrics['heldout/hybrid_cost']:.4g}, iterations to threshold "
-        f"{metrics['heldout/iterations_to_threshold']:.3g}"
+        f"{metrics['heldout/iterations_to_threshold']:.3g}; out of distribution: prior cost "
+        f"{metrics['ood/prior_cost']:.4g}, hybrid cost {metrics['ood/hybrid_cost']:.4g}"
     )
 
 

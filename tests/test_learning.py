@@ -360,3 +360,68 @@ def test_a_dataset_with_nan_plans_is_never_written(tmp_path):
     with pytest.raises(ValueError, match="4 of 4 samples have non-finite plans"):
         save_dataset(tmp_path / "d.npz", dataset, {})
     assert list(tmp_path.iterdir()) == []
+
+
+def test_heldout_evaluation_also_reports_the_out_of_distribution_gap(full_run):
+    out, _ = full_run
+    summary_file = json.loads((out / "summary.json").read_text())
+    assert summary_file["config"]["ood_randomization"] == TINY.to_dict()["ood_randomization"]
+    events = EventAccumulator(str(out / "tb"))
+    events.Reload()
+    for step, metrics in enumerate(summary_file["history"]):
+        for name in ("prior_cost", "hybrid_cost", "iterations_to_threshold", "reached_fraction"):
+            value = metrics[f"ood/{name}"]
+            assert np.isfinite(value)
+            logged = [e.value for e in events.Scalars(f"ood/{name}")]
+            assert logged[step] == pytest.approx(value, rel=1e-6)
+    # f_real differs from f_sim: the same prior and states cost differently there.
+    first = summary_file["history"][0]
+    assert first["ood/reached_fraction"] == 1.0  # the zero prior sets the threshold
+    assert first["ood/prior_cost"] != first["heldout/prior_cost"]
+
+
+def _spy_on_planned_params(monkeypatch, num_states: int) -> list:
+    """Record the model parameters of every planning call for ``num_states`` states."""
+    import learning.selfplay
+
+    seen = []
+    plan = learning.selfplay.plan_states
+
+    def spy(planner, task, prior, s0, *args, params=None, **kwargs):
+        if s0.qpos.shape[0] == num_states:
+            seen.append(params)
+        return plan(planner, task, prior, s0, *args, params=params, **kwargs)
+
+    monkeypatch.setattr(learning.selfplay, "plan_states", spy)
+    return seen
+
+
+def test_randomised_selfplay_plans_each_state_under_its_own_draw_and_resumes(
+    full_run, tmp_path, monkeypatch
+):
+    randomised = dataclasses.replace(TINY, randomize=True)
+    # The datasets' states outnumber the held-out ones, which tells the calls apart.
+    assert TINY.states_per_iteration != TINY.eval_states
+    seen = _spy_on_planned_params(monkeypatch, TINY.states_per_iteration)
+    full = tmp_path / "full"
+    result = run_selfplay(randomised, full, progress=False)
+    assert len(seen) == 2
+    for params in seen:
+        damping = np.asarray(params["dof_damping"])[:, 0]
+        assert damping.shape == (TINY.states_per_iteration,)
+        assert len(np.unique(damping)) == TINY.states_per_iteration
+    assert not np.array_equal(seen[0]["dof_damping"], seen[1]["dof_damping"])
+    nominal_plans = load_dataset(full_run[0] / "datasets" / "dataset_001.npz")[0].plans
+    randomised_plans = load_dataset(full / "datasets" / "dataset_001.npz")[0].plans
+    assert not np.array_equal(nominal_plans, randomised_plans)
+
+    # Killed after one iteration and resumed: bit for bit the uninterrupted run.
+    killed = tmp_path / "killed"
+    run_selfplay(dataclasses.replace(randomised, learning_iterations=1), killed, progress=False)
+    resumed = run_selfplay(randomised, killed, resume=True, progress=False)
+    a = read_checkpoint(full / "checkpoints" / "latest.pt")
+    b = read_checkpoint(killed / "checkpoints" / "latest.pt")
+    assert tensors_equal(a["model"], b["model"]) and tensors_equal(a["optimizer"], b["optimizer"])
+    assert untimed(resumed["history"]) == untimed(result["history"])
+    with pytest.raises(CheckpointMismatchError, match="randomize True"):
+        SelfPlay(TINY, killed, resume=True, progress=False)
