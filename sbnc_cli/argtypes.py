@@ -66,3 +66,52 @@ def with_flags(config: Any, args: argparse.Namespace, fields: tuple[str, ...]) -
     """
     changes = {f: getattr(args, f) for f in fields if getattr(args, f) is not None}
     return dataclasses.replace(config, **changes)
+
+
+RANGE_HELP = (
+    "override one of the crane's randomisation ranges, as FIELD=LOW,HIGH (repeat for more): "
+    "damping (one multiplier of every joint's damping; the published U[0.05, 20] scales a "
+    "damping of 1e-4, so it changes nearly nothing), payload_mass (multiplier), kp_offset "
+    "(added to each servo's kp), kv (multiplier of each servo's damping), cable_damping "
+    "(N s/m on the cable), hoist_force (multiplier of the hoist's 10 N limit); or "
+    "state_noise_std=STD. Defaults: the published ranges"
+)
+
+
+def range_item(text: str) -> tuple[str, tuple[float, ...]]:
+    """``FIELD=LOW,HIGH`` (or ``state_noise_std=STD``) as (field, numbers); checked later."""
+    field, sep, values = text.partition("=")
+    if not sep or not field.strip():
+        raise argparse.ArgumentTypeError(f"{text!r} is not FIELD=LOW,HIGH")
+    try:
+        numbers = tuple(float(v) for v in values.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: {values!r} are not numbers") from None
+    return field.strip(), numbers
+
+
+def with_ranges(base: Any, items: list[tuple[str, tuple[float, ...]]] | None) -> Any:
+    """``base`` (a ``CraneRandomization``) with ``--range`` items applied.
+
+    Raises:
+        ValueError: for an unknown field or a range the dataclass refuses (one line).
+    """
+    if not items:
+        return base
+    names = [f.name for f in dataclasses.fields(base)]
+    changes: dict[str, Any] = {}
+    for field, numbers in items:
+        if field not in names:
+            raise ValueError(f"--range {field}: unknown field; choose one of {', '.join(names)}")
+        if field == "state_noise_std":
+            if len(numbers) != 1:
+                raise ValueError("--range state_noise_std takes one number, the std")
+            changes[field] = numbers[0]
+        elif len(numbers) != 2:
+            raise ValueError(f"--range {field} takes two numbers, LOW,HIGH")
+        else:
+            changes[field] = numbers
+    try:
+        return dataclasses.replace(base, **changes)
+    except ValueError as err:
+        raise ValueError(f"--range: {err}") from None

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+from dataclasses import replace
 from typing import TYPE_CHECKING, Any
 
 from sbnc_cli.backend import Shape
@@ -49,10 +50,12 @@ class SelfPlay(Command["SelfPlayConfig"]):
         from sbnc.planners import PLANNER_NAMES
         from sbnc.tasks import TASK_NAMES
         from sbnc_cli.argtypes import (
+            RANGE_HELP,
             SEED_HELP,
             nonempty_path,
             positive_float32,
             positive_int,
+            range_item,
             seed,
             torch_device,
         )
@@ -126,6 +129,30 @@ class SelfPlay(Command["SelfPlayConfig"]):
             "--seed", type=seed, default=None, help=f"seed of every random stream, {SEED_HELP}"
         )
         parser.add_argument(
+            "--randomize",
+            action="store_true",
+            default=None,
+            help="plan the self-play data under randomised f_sim: each state under its own "
+            "draw from the ranges (--range); default the nominal model",
+        )
+        parser.add_argument(
+            "--range",
+            dest="ranges",
+            action="append",
+            type=range_item,
+            metavar="FIELD=LOW,HIGH",
+            help=RANGE_HELP + " (the self-play data's f_sim, with --randomize)",
+        )
+        parser.add_argument(
+            "--ood-range",
+            dest="ood_ranges",
+            action="append",
+            type=range_item,
+            metavar="FIELD=LOW,HIGH",
+            help="the same, for the out-of-distribution evaluation's f_real (ood/* metrics; "
+            "default wider than the published ranges)",
+        )
+        parser.add_argument(
             "--backend",
             default=None,
             choices=BACKEND_NAMES,
@@ -155,13 +182,20 @@ class SelfPlay(Command["SelfPlayConfig"]):
 
     def config(self, args: argparse.Namespace) -> SelfPlayConfig:
         from learning.config import preset
+        from sbnc_cli.argtypes import with_ranges
 
         overrides: dict[str, Any] = {
             field: getattr(args, option)
             for option, field in _OVERRIDES.items()
             if getattr(args, option) is not None
         }
-        return preset(args.preset, **overrides)
+        config = preset(args.preset, **overrides)
+        return replace(
+            config,
+            randomize=bool(args.randomize) or config.randomize,
+            randomization=with_ranges(config.randomization, args.ranges),
+            ood_randomization=with_ranges(config.ood_randomization, args.ood_ranges),
+        )
 
     def outputs(self, args: argparse.Namespace, config: SelfPlayConfig) -> Outputs:
         return Outputs(files={"--json": args.json_path}, folder=("--out", args.out))

@@ -41,10 +41,12 @@ class Sim2Real(Command["Sim2RealConfig"]):
     def add_arguments(self, parser: argparse.ArgumentParser) -> None:
         from sbnc.backends import BACKEND_HELP, BACKEND_NAMES
         from sbnc_cli.argtypes import (
+            RANGE_HELP,
             SEED_HELP,
             non_negative_int,
             nonempty_path,
             positive_int,
+            range_item,
             seed,
         )
         from sim2real.evaluate import PRESETS
@@ -76,6 +78,14 @@ class Sim2Real(Command["Sim2RealConfig"]):
         )
         parser.add_argument("--no-randomize", action="store_true", help="f_real = f_sim (a check)")
         parser.add_argument(
+            "--range",
+            dest="ranges",
+            action="append",
+            type=range_item,
+            metavar="FIELD=LOW,HIGH",
+            help=RANGE_HELP + " (f_real and the estimate noise)",
+        )
+        parser.add_argument(
             "--state-noise",
             action="store_true",
             help="policies observe states with the task's estimate noise",
@@ -95,7 +105,7 @@ class Sim2Real(Command["Sim2RealConfig"]):
         )
 
     def config(self, args: argparse.Namespace) -> Sim2RealConfig:
-        from sbnc_cli.argtypes import with_flags
+        from sbnc_cli.argtypes import with_flags, with_ranges
         from sim2real.evaluate import PRESETS, Sim2RealConfig
 
         config = PRESETS[args.preset] if args.preset else Sim2RealConfig()
@@ -104,6 +114,7 @@ class Sim2Real(Command["Sim2RealConfig"]):
             config,
             randomize=not args.no_randomize,
             state_noise=args.state_noise or config.state_noise,
+            randomization=with_ranges(config.randomization, args.ranges),
         )
         if not Path(config.checkpoint).is_file():
             raise ValueError(f"checkpoint {config.checkpoint!r} does not exist")

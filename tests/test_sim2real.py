@@ -210,3 +210,54 @@ def test_f_real_and_the_estimate_noise_follow_the_configured_ranges(tmp_path):
     # The zero prior's plan is the nominal one: its cost differs only through f_real.
     lm, lm_weak = (np.asarray(r["final_all"]["pi_LM"]) for r in (default, changed))
     assert np.abs(lm - lm_weak).min() > 1e-3
+
+
+@pytest.mark.parametrize(
+    ("ranges", "needle"),
+    [
+        (["kv=2,1"], "kv has low 2.0 > high 1.0"),
+        (["nope=1,2"], "--range nope: unknown field"),
+        (["payload_mass=-1,2"], "payload_mass multipliers must be > 0"),
+        (["kv=nan,1"], "kv must be two finite numbers"),
+        (["kv"], "'kv' is not FIELD=LOW,HIGH"),
+        (["state_noise_std=1,2"], "takes one number"),
+    ],
+)
+def test_bad_randomisation_ranges_exit_2_before_the_evaluation(
+    ranges, needle, checkpoint, capsys, no_evaluation, tmp_path
+):
+    argv = ["sim2real", "--checkpoint", str(checkpoint), "--out", str(tmp_path / "s2r")]
+    for item in ranges:
+        argv += ["--range", item]
+    code, err = _run(argv, capsys)
+    assert code == 2 and needle in err and len(err.strip().splitlines()) == 1, err
+    assert not (tmp_path / "s2r").exists()
+
+
+def test_ranges_from_the_command_line_reach_both_configs(checkpoint):
+    from sbnc_cli import build_parser
+    from sbnc_cli.selfplay import COMMAND as SELFPLAY
+    from sbnc_cli.sim2real import COMMAND as SIM2REAL
+
+    parser = build_parser()
+    args = parser.parse_args(
+        [
+            "sim2real",
+            "--checkpoint",
+            str(checkpoint),
+            "--range",
+            "kv=0.5,2",
+            "--range",
+            "state_noise_std=0.02",
+        ]
+    )
+    config = SIM2REAL.config(args)
+    assert config.randomization.kv == (0.5, 2.0)
+    assert config.randomization.state_noise_std == 0.02
+    assert config.randomization.payload_mass == (0.5, 2.0)  # the published default stays
+    flags = ["--randomize", "--range", "cable_damping=0,0.5", "--ood-range", "kv=0.1,10"]
+    args = parser.parse_args(["selfplay", "--out", "r", *flags])
+    config = SELFPLAY.config(args)
+    assert config.randomize and config.randomization.cable_damping == (0.0, 0.5)
+    assert config.ood_randomization.kv == (0.1, 10.0)
+    assert not SELFPLAY.config(parser.parse_args(["selfplay", "--out", "r"])).randomize
