@@ -50,8 +50,6 @@ from tqdm.auto import tqdm
 
 from learning.checkpoint import (
     CheckpointError,
-    CheckpointMismatchError,
-    check_compatible,
     make_checkpoint,
     prior_from_checkpoint,
     read_checkpoint,
@@ -60,13 +58,21 @@ from learning.checkpoint import (
 from learning.config import SelfPlayConfig
 from learning.dataset import Dataset, load_dataset, plan_states, save_dataset, validation_mask
 from learning.prior import Prior, state_statistics
+from learning.run_files import (
+    check_datasets,
+    check_resumable,
+    dataset_path,
+    describe,
+    event_writer,
+    resume_point,
+)
 from learning.train import data_parallel_size, fit, make_optimizer
 from sbnc.backends import default_backend, get_backend
 from sbnc.io import write_json
 from sbnc.outputs import run_folder_lock
 from sbnc.progress import bar as progress_bar
 from sbnc.rollout import open_loop_cost
-from sbnc.tasks import ModelParams, SimState, Task, get_task
+from sbnc.tasks import ModelParams, SimState, get_task
 
 STATS_STATES = 4096
 """Draws from rho that fix the prior's input normalisation at l = 0. rho does not change
@@ -109,44 +115,6 @@ def _key(seed: int, iteration: int, purpose: int) -> jax.Array:
 
 def _torch_seed(seed: int, iteration: int, purpose: int) -> int:
     return int(np.random.SeedSequence([seed, iteration, purpose]).generate_state(1, np.uint64)[0])
-
-
-def _dataset_path(out: Path, iteration: int) -> Path:
-    return out / "datasets" / f"dataset_{iteration:03d}.npz"
-
-
-def _check_resumable(
-    checkpoint: dict[str, Any], path: Path, task: Task, config: SelfPlayConfig
-) -> None:
-    """Raise CheckpointMismatchError unless ``config`` continues the stored run."""
-    check_compatible(checkpoint, path, task)
-    stored, now = checkpoint.get("config", {}), config.to_dict()
-    # Neither the run's length nor how the prior is trained (DDP or not) defines the run.
-    diffs = [
-        f"{k} {stored.get(k)!r} (checkpoint) vs {v!r} (now)"
-        for k, v in now.items()
-        if k not in ("learning_iterations", "ddp") and stored.get(k) != v
-    ]
-    if diffs:
-        raise CheckpointMismatchError(
-            f"cannot resume from {path}: its run configuration differs: {'; '.join(diffs)}"
-        )
-
-
-def _event_writer(writer_type: Any, log_dir: Path, purge_step: int) -> Any:
-    """A TensorBoard writer whose event file sorts after every existing one.
-
-    TensorBoard replays a folder's event files in name order, and a name starts with
-    the creation second, then the host, pid and a per-process counter. A run resumed
-    within the second of the previous file could sort before it (the counter compares
-    as text), and its purge marker would then hide the older steps instead of the
-    newer ones; waiting for the next second keeps the order.
-    """
-    stamps = (p.name.split(".")[3] for p in log_dir.glob("events.out.tfevents.*"))
-    newest = max((int(s) for s in stamps if s.isdigit()), default=-1)
-    while int(time.time()) <= newest:
-        time.sleep(0.05)
-    return writer_type(log_dir, purge_step=purge_step)
 
 
 class SelfPlay:
@@ -192,44 +160,15 @@ class SelfPlay:
             not p.name.startswith(".") for p in self.checkpoints.iterdir()
         )
         if resume and in_use:
-            self.resume_path = self._resume_point()
+            self.resume_path = resume_point(self.checkpoints)
             self.resumed = read_checkpoint(self.resume_path)
-            _check_resumable(self.resumed, self.resume_path, self.task, config)
-            self._check_datasets(int(self.resumed["iteration"]))
+            check_resumable(self.resumed, self.resume_path, self.task, config)
+            check_datasets(self.out, self.task, config, int(self.resumed["iteration"]))
         elif in_use:
             raise CheckpointError(
                 f"{self.out} already holds a run; pass --resume to continue it or choose "
                 "another output folder"
             )
-
-    def _resume_point(self) -> Path:
-        """The checkpoint to resume from: ``latest.pt``, or the newest complete iteration.
-
-        Every checkpoint is written atomically, and ``iter_NNN.pt`` before ``latest.pt``;
-        a run killed (or out of disk) between the two leaves an iteration newer than
-        ``latest.pt``, or no ``latest.pt`` at all, and resumes from that iteration.
-        """
-        latest = self.checkpoints / "latest.pt"
-        iterations = sorted(
-            (int(p.stem[5:]), p) for p in self.checkpoints.glob("iter_*.pt") if p.stem[5:].isdigit()
-        )
-        if latest.exists():
-            newest = iterations[-1][0] if iterations else -1
-            stored = read_checkpoint(latest)
-            if int(stored["iteration"]) >= newest:
-                return latest
-        if not iterations:
-            raise CheckpointError(
-                f"{self.checkpoints} holds no complete checkpoint to resume from (no latest.pt "
-                "or iter_NNN.pt); remove the folder or choose another to start afresh"
-            )
-        return iterations[-1][1]
-
-    def _check_datasets(self, done: int) -> None:
-        """Read back, before any compute, every dataset a resumed run will train on again."""
-        if self.config.aggregate:
-            for i in range(1, done + 1):
-                load_dataset(_dataset_path(self.out, i), self.task)
 
     # -- pieces ---------------------------------------------------------------
 
@@ -331,7 +270,7 @@ class SelfPlay:
         # two cannot train on different data.
         first = 1 if self.config.aggregate else iteration
         return Dataset.concatenate(
-            [load_dataset(_dataset_path(self.out, i))[0] for i in range(first, iteration + 1)]
+            [load_dataset(dataset_path(self.out, i))[0] for i in range(first, iteration + 1)]
         )
 
     # -- the loop -------------------------------------------------------------
@@ -407,8 +346,8 @@ class SelfPlay:
             }
         # purge_step hides what a killed run logged past its last checkpoint (all of it
         # for a fresh start).
-        writer = _event_writer(SummaryWriter, self.out / "tb", 0 if fresh else done + 1)
-        epoch_writer = _event_writer(
+        writer = event_writer(SummaryWriter, self.out / "tb", 0 if fresh else done + 1)
+        epoch_writer = event_writer(
             SummaryWriter, self.out / "tb" / "epochs", 0 if fresh else done * cfg.max_epochs + 1
         )
         try:
@@ -432,7 +371,7 @@ class SelfPlay:
                 self._log(writer, iteration, metrics)
                 self._save(iteration, prior, optimizer, metrics, run_state, is_best)
                 if self.progress:
-                    tqdm.write(_describe(iteration, metrics))
+                    tqdm.write(describe(iteration, metrics))
         finally:
             writer.close()
             epoch_writer.close()
@@ -481,7 +420,7 @@ class SelfPlay:
             "backend": (self.backend or default_backend()).name,
             "selfplay_config": cfg.to_dict(),
         }
-        save_dataset(_dataset_path(self.out, iteration), dataset, meta)
+        save_dataset(dataset_path(self.out, iteration), dataset, meta)
         generate_s = time.perf_counter() - start
 
         start = time.perf_counter()
@@ -531,17 +470,6 @@ class SelfPlay:
         for tag, value in metrics.items():
             writer.add_scalar(tag, value, iteration)
         writer.flush()
-
-
-def _describe(iteration: int, metrics: dict[str, float]) -> str:
-    return (
-        f"l={iteration}: val loss {metrics['loss/val_before']:.4g} -> "
-        f"{metrics['loss/val']:.4g}, dataset cost {metrics['dataset/planned_cost']:.4g}, "
-        f"prior cost {metrics['heldout/prior_cost']:.4g}, hybrid cost "
-        f"{metrics['heldout/hybrid_cost']:.4g}, iterations to threshold "
-        f"{metrics['heldout/iterations_to_threshold']:.3g}; out of distribution: prior cost "
-        f"{metrics['ood/prior_cost']:.4g}, hybrid cost {metrics['ood/hybrid_cost']:.4g}"
-    )
 
 
 def run_selfplay(

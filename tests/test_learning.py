@@ -135,7 +135,7 @@ def test_killed_run_resumes_to_the_uninterrupted_result(full_run, tmp_path):
 def test_resumed_event_file_replays_after_the_killed_ones(tmp_path):
     from torch.utils.tensorboard import SummaryWriter
 
-    from learning.selfplay import _event_writer
+    from learning.run_files import event_writer
 
     killed = SummaryWriter(tmp_path, purge_step=0)
     for step, value in enumerate([5.0, 4.0, 99.0]):  # step 2 was never checkpointed
@@ -144,7 +144,7 @@ def test_resumed_event_file_replays_after_the_killed_ones(tmp_path):
     # Its per-process counter as text sorts after a resumed writer's in the same second.
     (old,) = tmp_path.glob("events.out.tfevents.*")
     old.rename(old.with_name(old.name.rsplit(".", 1)[0] + ".99999"))
-    resumed = _event_writer(SummaryWriter, tmp_path, purge_step=2)
+    resumed = event_writer(SummaryWriter, tmp_path, purge_step=2)
     resumed.add_scalar("cost", 3.0, 2)
     resumed.close()
     events = EventAccumulator(str(tmp_path))

@@ -1,0 +1,102 @@
+"""The files of a self-play run folder: dataset paths, the checkpoint to resume from, the
+checks a resume makes before compute, TensorBoard writers, and each iteration's line."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any
+
+from learning.checkpoint import (
+    CheckpointError,
+    CheckpointMismatchError,
+    check_compatible,
+    read_checkpoint,
+)
+from learning.config import SelfPlayConfig
+from learning.dataset import load_dataset
+from sbnc.tasks import Task
+
+
+def dataset_path(out: Path, iteration: int) -> Path:
+    """D^l's file in run folder ``out``."""
+    return out / "datasets" / f"dataset_{iteration:03d}.npz"
+
+
+def check_resumable(
+    checkpoint: dict[str, Any], path: Path, task: Task, config: SelfPlayConfig
+) -> None:
+    """Raise CheckpointMismatchError unless ``config`` continues the stored run."""
+    check_compatible(checkpoint, path, task)
+    stored, now = checkpoint.get("config", {}), config.to_dict()
+    # Neither the run's length nor how the prior is trained (DDP or not) defines the run.
+    diffs = [
+        f"{k} {stored.get(k)!r} (checkpoint) vs {v!r} (now)"
+        for k, v in now.items()
+        if k not in ("learning_iterations", "ddp") and stored.get(k) != v
+    ]
+    if diffs:
+        raise CheckpointMismatchError(
+            f"cannot resume from {path}: its run configuration differs: {'; '.join(diffs)}"
+        )
+
+
+def event_writer(writer_type: Any, log_dir: Path, purge_step: int) -> Any:
+    """A TensorBoard writer whose event file sorts after every existing one.
+
+    TensorBoard replays a folder's event files in name order, and a name starts with
+    the creation second, then the host, pid and a per-process counter. A run resumed
+    within the second of the previous file could sort before it (the counter compares
+    as text), and its purge marker would then hide the older steps instead of the
+    newer ones; waiting for the next second keeps the order.
+    """
+    stamps = (p.name.split(".")[3] for p in log_dir.glob("events.out.tfevents.*"))
+    newest = max((int(s) for s in stamps if s.isdigit()), default=-1)
+    while int(time.time()) <= newest:
+        time.sleep(0.05)
+    return writer_type(log_dir, purge_step=purge_step)
+
+
+def resume_point(checkpoints: Path) -> Path:
+    """The checkpoint to resume from: ``latest.pt``, or the newest complete iteration.
+
+    Every checkpoint is written atomically, and ``iter_NNN.pt`` before ``latest.pt``; a
+    run killed (or out of disk) between the two leaves an iteration newer than
+    ``latest.pt``, or no ``latest.pt`` at all, and resumes from that iteration.
+
+    Raises:
+        CheckpointError: if the folder holds no complete checkpoint.
+    """
+    latest = checkpoints / "latest.pt"
+    iterations = sorted(
+        (int(p.stem[5:]), p) for p in checkpoints.glob("iter_*.pt") if p.stem[5:].isdigit()
+    )
+    if latest.exists():
+        newest = iterations[-1][0] if iterations else -1
+        if int(read_checkpoint(latest)["iteration"]) >= newest:
+            return latest
+    if not iterations:
+        raise CheckpointError(
+            f"{checkpoints} holds no complete checkpoint to resume from (no latest.pt or "
+            "iter_NNN.pt); remove the folder or choose another to start afresh"
+        )
+    return iterations[-1][1]
+
+
+def check_datasets(out: Path, task: Task, config: SelfPlayConfig, done: int) -> None:
+    """Read back, before any compute, every dataset a resumed run will train on again."""
+    if config.aggregate:
+        for i in range(1, done + 1):
+            load_dataset(dataset_path(out, i), task)
+
+
+def describe(iteration: int, metrics: dict[str, float]) -> str:
+    """The one progress line of learning iteration ``iteration``."""
+    return (
+        f"l={iteration}: val loss {metrics['loss/val_before']:.4g} -> "
+        f"{metrics['loss/val']:.4g}, dataset cost {metrics['dataset/planned_cost']:.4g}, "
+        f"prior cost {metrics['heldout/prior_cost']:.4g}, hybrid cost "
+        f"{metrics['heldout/hybrid_cost']:.4g}, iterations to threshold "
+        f"{metrics['heldout/iterations_to_threshold']:.3g}; out of distribution: prior cost "
+        f"{metrics['ood/prior_cost']:.4g}, hybrid cost {metrics['ood/hybrid_cost']:.4g}"
+    )
