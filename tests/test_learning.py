@@ -52,6 +52,7 @@ TINY = preset(
     max_epochs=40,
     train_batch_size=16,
     patience=10,
+    randomize=False,
 )
 
 
