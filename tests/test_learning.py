@@ -51,6 +51,7 @@ TINY = preset(
     max_epochs=40,
     train_batch_size=16,
     patience=10,
+    randomize=False,
 )
 
 
