@@ -223,9 +223,9 @@ class SelfPlay:
             prior_cost = np.asarray(
                 open_loop_cost(self.task, s0, x, backend=self.backend, params_batch=params)
             )
-            plans = self._plan(
-                prior, s0, _key(self.config.seed, 0, _EVAL_PLAN), f"evaluate {group}", params
-            )
+            where = "held-out states" if group == "heldout" else "out-of-distribution f_real"
+            label = f"evaluate pi_SBPC+LM on {len(s0.qpos)} {where}"
+            plans = self._plan(prior, s0, _key(self.config.seed, 0, _EVAL_PLAN), label, params)
             threshold = plans.cost_history[:, -1] if thresholds is None else thresholds[group]
             measured[group] = threshold
             steps = iterations_to_threshold(plans.cost_history, threshold)
