@@ -13,7 +13,7 @@ from sbnc.planners import make_planner
 from sbnc.tasks import get_task
 
 PEAK = """
-import resource, sys
+import sys
 import jax, jax.numpy as jnp
 from sbnc.backends import get_backend
 from sbnc.planners import make_planner
@@ -27,7 +27,10 @@ result = make_planner(planner_name, task_name).plan(
     task, s0, None, iterations=2, backend=get_backend(backend), keys=keys
 )
 jax.block_until_ready(result.best_x)
-print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024)
+# VmHWM, this program's own peak: ru_maxrss would keep the peak of the process it was
+# forked from (the test runner, gigabytes late in a suite) across the exec.
+with open("/proc/self/status") as status:
+    print([int(line.split()[1]) * 1024 for line in status if line.startswith("VmHWM")][0])
 """
 
 
@@ -48,6 +51,7 @@ def peak_bytes(task: str, planner: str, backend: str, batch: int) -> int:
 
 
 # MJX on the point mass: its crane program takes minutes to compile on a CPU.
+@pytest.mark.skipif(not os.path.exists("/proc/self/status"), reason="reads Linux's VmHWM")
 @pytest.mark.parametrize(("backend", "task"), [("c", "crane"), ("mjx", "point_mass")])
 def test_the_estimate_covers_the_measured_growth_of_a_plan(backend, task):
     # The growth between two batch sizes cancels the process's fixed cost (the runtime,
