@@ -116,7 +116,10 @@ class Sim2Real(Command["Sim2RealConfig"]):
             state_noise=args.state_noise or config.state_noise,
             randomization=with_ranges(config.randomization, args.ranges),
         )
-        if not Path(config.checkpoint).is_file():
+        checkpoint = Path(config.checkpoint)
+        if checkpoint.is_dir():
+            raise ValueError(f"checkpoint {config.checkpoint!r} is a folder, not a checkpoint file")
+        if not checkpoint.is_file():
             raise ValueError(f"checkpoint {config.checkpoint!r} does not exist")
         return config
 

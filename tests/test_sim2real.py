@@ -261,3 +261,11 @@ def test_ranges_from_the_command_line_reach_both_configs(checkpoint):
     assert config.randomize and config.randomization.cable_damping == (0.0, 0.5)
     assert config.ood_randomization.kv == (0.1, 10.0)
     assert not SELFPLAY.config(parser.parse_args(["selfplay", "--out", "r"])).randomize
+
+
+def test_a_folder_given_as_checkpoint_is_named_as_one(tmp_path, capsys, no_evaluation):
+    code, err = _run(
+        ["sim2real", "--checkpoint", str(tmp_path), "--out", str(tmp_path / "o")], capsys
+    )
+    assert code == 2 and "is a folder, not a checkpoint file" in err, err
+    assert not (tmp_path / "o").exists()
