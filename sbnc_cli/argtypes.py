@@ -90,6 +90,13 @@ def range_item(text: str) -> tuple[str, tuple[float, ...]]:
     return field.strip(), numbers
 
 
+def add_range_flag(parser: argparse.ArgumentParser, flag: str, dest: str, help: str) -> None:
+    """Add a repeatable ``FLAG FIELD=LOW,HIGH`` option collecting :func:`range_item` s."""
+    parser.add_argument(
+        flag, dest=dest, action="append", type=range_item, metavar="FIELD=LOW,HIGH", help=help
+    )
+
+
 def with_ranges(base: Any, items: list[tuple[str, tuple[float, ...]]] | None) -> Any:
     """``base`` (a ``CraneRandomization``) with ``--range`` items applied.
 

@@ -52,10 +52,10 @@ class SelfPlay(Command["SelfPlayConfig"]):
         from sbnc_cli.argtypes import (
             RANGE_HELP,
             SEED_HELP,
+            add_range_flag,
             nonempty_path,
             positive_float32,
             positive_int,
-            range_item,
             seed,
             torch_device,
         )
@@ -135,21 +135,17 @@ class SelfPlay(Command["SelfPlayConfig"]):
             help="plan the self-play data under randomised f_sim: each state under its own "
             "draw from the ranges (--range); default the nominal model",
         )
-        parser.add_argument(
+        add_range_flag(
+            parser,
             "--range",
-            dest="ranges",
-            action="append",
-            type=range_item,
-            metavar="FIELD=LOW,HIGH",
-            help=RANGE_HELP + " (the self-play data's f_sim, with --randomize)",
+            "ranges",
+            RANGE_HELP + " (the self-play data's f_sim, with --randomize)",
         )
-        parser.add_argument(
+        add_range_flag(
+            parser,
             "--ood-range",
-            dest="ood_ranges",
-            action="append",
-            type=range_item,
-            metavar="FIELD=LOW,HIGH",
-            help="the same, for the out-of-distribution evaluation's f_real (ood/* metrics; "
+            "ood_ranges",
+            "the same, for the out-of-distribution evaluation's f_real (ood/* metrics; "
             "default wider than the published ranges)",
         )
         parser.add_argument(

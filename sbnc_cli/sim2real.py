@@ -43,10 +43,10 @@ class Sim2Real(Command["Sim2RealConfig"]):
         from sbnc_cli.argtypes import (
             RANGE_HELP,
             SEED_HELP,
+            add_range_flag,
             non_negative_int,
             nonempty_path,
             positive_int,
-            range_item,
             seed,
         )
         from sim2real.evaluate import PRESETS
@@ -77,14 +77,7 @@ class Sim2Real(Command["Sim2RealConfig"]):
             help="SBNC iterations per closed-loop replan",
         )
         parser.add_argument("--no-randomize", action="store_true", help="f_real = f_sim (a check)")
-        parser.add_argument(
-            "--range",
-            dest="ranges",
-            action="append",
-            type=range_item,
-            metavar="FIELD=LOW,HIGH",
-            help=RANGE_HELP + " (f_real and the estimate noise)",
-        )
+        add_range_flag(parser, "--range", "ranges", RANGE_HELP + " (f_real and the estimate noise)")
         parser.add_argument(
             "--state-noise",
             action="store_true",
