@@ -130,10 +130,11 @@ class SelfPlay(Command["SelfPlayConfig"]):
         )
         parser.add_argument(
             "--randomize",
-            action="store_true",
+            action=argparse.BooleanOptionalAction,
             default=None,
-            help="plan the self-play data under randomised f_sim: each state under its own "
-            "draw from the ranges (--range); default the nominal model",
+            help="plan the self-play data under randomised f_sim, each state under its own "
+            "draw from the ranges (--range), or under the nominal model (default: the "
+            "preset's; quick randomises, paper does not)",
         )
         add_range_flag(
             parser,
@@ -188,7 +189,7 @@ class SelfPlay(Command["SelfPlayConfig"]):
         config = preset(args.preset, **overrides)
         return replace(
             config,
-            randomize=bool(args.randomize) or config.randomize,
+            randomize=config.randomize if args.randomize is None else args.randomize,
             randomization=with_ranges(config.randomization, args.ranges),
             ood_randomization=with_ranges(config.ood_randomization, args.ood_ranges),
         )

@@ -260,7 +260,14 @@ def test_ranges_from_the_command_line_reach_both_configs(checkpoint):
     config = SELFPLAY.config(args)
     assert config.randomize and config.randomization.cable_damping == (0.0, 0.5)
     assert config.ood_randomization.kv == (0.1, 10.0)
-    assert not SELFPLAY.config(parser.parse_args(["selfplay", "--out", "r"])).randomize
+    from learning.config import PRESETS
+
+    # Without --randomize each preset keeps its own setting.
+    for name, config in PRESETS.items():
+        args = parser.parse_args(["selfplay", "--out", "r", "--preset", name])
+        assert SELFPLAY.config(args).randomize == config.randomize, name
+    args = parser.parse_args(["selfplay", "--out", "r", "--preset", "quick", "--no-randomize"])
+    assert not SELFPLAY.config(args).randomize
 
 
 def test_a_folder_given_as_checkpoint_is_named_as_one(tmp_path, capsys, no_evaluation):
