@@ -110,3 +110,24 @@ def check_plan_inputs(
         ("noise_level_batch", noise_level_batch),
     ):
         _finite(name, value)
+
+
+def check_run_inputs(task: Any, s0: Any, x0: Any) -> None:
+    """Check one run's initial state and iterate (``init``, ``mpc``): shapes and values.
+
+    Under ``jax.vmap`` or ``jit`` only the per-run shapes are checked (a traced array has no
+    values to look at).
+
+    Raises:
+        ValueError: naming the argument, its shape or values, and what is allowed.
+    """
+    if x0 is not None:
+        _shape("x0", x0, (task.num_knots, task.nu), " (K, m)")
+        _finite("x0", x0)
+    if s0 is not None:
+        if not hasattr(s0, "qpos") or not hasattr(s0, "qvel"):
+            raise ValueError(f"s0 must be a SimState, got {type(s0).__name__}")
+        _shape("s0.qpos", s0.qpos, (task.mj_model.nq,))
+        _shape("s0.qvel", s0.qvel, (task.mj_model.nv,))
+        _finite("s0.qpos", s0.qpos)
+        _finite("s0.qvel", s0.qvel)

@@ -104,3 +104,28 @@ def test_bad_plan_inputs_are_one_value_error_before_compute(arguments, fault, mo
     with pytest.raises(ValueError) as err:
         planner.plan(TASK, iterations=2, **arguments)
     assert fault in str(err.value) and "\n" not in str(err.value)
+
+
+@pytest.mark.parametrize(
+    ("call", "fault"),
+    [
+        (lambda p: p.init(TASK, jnp.zeros((3, 1)), KEY), "x0 must have shape (10, 1)"),
+        (lambda p: p.init(TASK, jnp.full((10, 1), jnp.nan), KEY), "x0 must be finite"),
+        (lambda p: p.init(TASK, None, KEY, s0=STATES), "s0.qpos must have shape (1,)"),
+        (lambda p: p.mpc(TASK, KEY, steps=0), "steps must be an integer >= 1"),
+        (lambda p: p.mpc(TASK, KEY, steps=True), "steps must be an integer >= 1"),
+        (lambda p: p.mpc(TASK, KEY, x0=jnp.ones((10, 2))), "x0 must have shape (10, 1)"),
+    ],
+)
+def test_bad_init_and_mpc_inputs_are_one_value_error(call, fault):
+    planner = make_planner("mppi", "pendulum", num_samples=4)
+    with pytest.raises(ValueError) as err:
+        call(planner)
+    assert fault in str(err.value) and "\n" not in str(err.value)
+
+
+def test_init_checks_only_shapes_under_vmap():
+    planner = make_planner("mppi", "pendulum", num_samples=4)
+    keys = jax.random.split(KEY, 2)
+    states = jax.vmap(lambda k, s: planner.init(TASK, None, k, s0=s))(keys, STATES)
+    assert states.x.shape == (2, 10, 1)

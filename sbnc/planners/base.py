@@ -38,7 +38,13 @@ from sbnc.planners.state import PlannerState, PlanResult, Proposal
 from sbnc.progress import advance_plan_bar, plan_bar
 from sbnc.rollout import plan_costs
 from sbnc.tasks.base import ModelParams, SimState, Task
-from sbnc.validation import check_int, check_plan_inputs, check_positive, state_batch_size
+from sbnc.validation import (
+    check_int,
+    check_plan_inputs,
+    check_positive,
+    check_run_inputs,
+    state_batch_size,
+)
 
 Array = jax.Array
 
@@ -94,6 +100,7 @@ class Planner:
             iterations: the run's budget in SBPC iterations (``PlannerState.budget``).
         """
         check_int("iterations", iterations, 1)
+        check_run_inputs(task, s0, None if x0 is None else jnp.asarray(x0))
         x0 = task.nominal_controls() if x0 is None else task.clip_controls(jnp.asarray(x0))
         state = PlannerState(
             s0=task.initial_state() if s0 is None else s0,
@@ -285,6 +292,9 @@ class Planner:
         Returns:
             The episode, without a batch axis.
         """
+        check_int("steps", steps, 1)
+        check_int("iterations", iterations, 1)
+        check_run_inputs(task, s0, None if x0 is None else jnp.asarray(x0))
         s0 = task.initial_state() if s0 is None else s0
         # None (a default) is an empty pytree, so it stays None.
         batched = jax.tree.map(lambda a: jnp.asarray(a)[None], (s0, x0, params, real_params))
