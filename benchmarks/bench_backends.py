@@ -28,7 +28,7 @@ import jax
 from common import host_metadata
 
 from sbnc.backends import CBackend, MJXBackend
-from sbnc.io import write_json
+from sbnc.io.files import write_json
 from sbnc.planners import make_planner
 from sbnc.tasks import get_task
 

@@ -170,7 +170,7 @@ def main() -> int:
         if args.json and not args.child:
             from common import host_metadata
 
-            from sbnc.io import write_json
+            from sbnc.io.files import write_json
 
             write_json(args.json, dict(host_metadata(), command="bench_latency", rows=rows))
 

@@ -20,7 +20,7 @@ import numpy as np
 from common import call_times, host_metadata
 
 from sbnc.backends import choose_backend, get_backend
-from sbnc.io import write_json
+from sbnc.io.files import write_json
 from sbnc.mpc import control_steps
 from sbnc.planners import PLANNER_NAMES, make_planner
 from sbnc.tasks import get_task

@@ -20,7 +20,7 @@ import jax.numpy as jnp
 from common import first_call_then_repeats, host_metadata
 
 from sbnc.backends import BACKEND_NAMES, get_backend
-from sbnc.io import write_json
+from sbnc.io.files import write_json
 from sbnc.planners import PLANNER_NAMES, make_planner
 from sbnc.tasks import get_task
 

@@ -20,7 +20,7 @@ import jax
 from common import call_times, host_metadata
 
 from sbnc.backends import BACKEND_NAMES, get_backend
-from sbnc.io import write_json
+from sbnc.io.files import write_json
 from sbnc.planners import make_planner
 from sbnc.tasks import TASK_NAMES, get_task
 

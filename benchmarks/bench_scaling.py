@@ -28,7 +28,7 @@ import numpy as np
 from common import first_call_then_repeats, host_metadata
 
 from sbnc.backends import BACKEND_NAMES, default_backend, get_backend
-from sbnc.io import write_json
+from sbnc.io.files import write_json
 from sbnc.planners import PLANNER_NAMES, make_planner
 from sbnc.tasks import TASK_NAMES, get_task
 from sbnc_cli.argtypes import positive_int

@@ -28,7 +28,7 @@ from learning.dataset import plan_states
 from learning.prior import Prior
 from learning.train import fit, make_optimizer
 from sbnc.backends import BACKEND_NAMES, default_backend, get_backend
-from sbnc.io import write_json
+from sbnc.io.files import write_json
 from sbnc.planners import PLANNER_NAMES, make_planner
 from sbnc.tasks import TASK_NAMES, get_task
 from sbnc_cli.argtypes import positive_int

@@ -10,7 +10,7 @@ from typing import Any
 
 import jax
 
-from sbnc.provenance import git_commit
+from sbnc.io.provenance import git_commit
 
 # Read when a benchmark starts, so a run that outlives a commit names the code it ran.
 START_COMMIT = git_commit()

@@ -21,7 +21,7 @@ import numpy as np
 from common import host_metadata
 
 from sbnc.backends import get_backend
-from sbnc.io import write_json
+from sbnc.io.files import write_json
 from sbnc.planners import PLANNER_NAMES, make_planner
 from sbnc.tasks import get_task
 from sbnc_cli.argtypes import positive_int

@@ -33,7 +33,7 @@ import numpy as np
 from common import host_metadata
 
 from sbnc.backends import CBackend, MJXBackend
-from sbnc.io import write_json
+from sbnc.io.files import write_json
 from sbnc.tasks import SimState, Task, get_task
 
 TASKS = ("cube", "crane", "pendulum", "point_mass")

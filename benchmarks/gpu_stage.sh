@@ -84,7 +84,7 @@ for stage in "$@"; do
                run capped CALIBRATE python3 -c "if 1:
                  import json, sys
                  from sbnc.backends import choose_backend
-                 from sbnc.io import write_json
+                 from sbnc.io.files import write_json
                  from sbnc.tasks import get_task
                  task, rows = get_task('crane'), []
                  for states, seqs in ((1, 129), ($CALIBRATE_SELFPLAY_STATES, 65)):
@@ -108,8 +108,8 @@ for stage in "$@"; do
     resim) run capped RESIM python3 -c "if 1:
              import sys, time, jax, jax.numpy as jnp
              from sbnc.backends import MJXBackend
-             from sbnc.io import write_json
-             from sbnc.rollout import open_loop_cost
+             from sbnc.io.files import write_json
+             from sbnc.backends.rollout import open_loop_cost
              from sbnc.tasks import get_task
              task, rows = get_task('crane'), []
              for states in (64, 1024):

@@ -31,8 +31,8 @@ import numpy as np
 from bench_latency import kernels_per_call
 from common import call_times, host_metadata
 
-from sbnc.diagnostics import mjx
-from sbnc.io import write_json
+from sbnc.infra.diagnostics import mjx
+from sbnc.io.files import write_json
 from sbnc.tasks import get_task
 from sbnc.tasks.base import Trajectory
 

@@ -25,13 +25,13 @@ import numpy as np
 from common import host_metadata
 
 from sbnc.experiments.table1 import PAPER_THETAS, Table1Config, run_sweep
-from sbnc.io import write_json
+from sbnc.io.files import write_json
 from sbnc.planners.defaults import tuned_settings
 from sbnc.planners.sbnc import KEEP_FIRST_ACTIONS, TUNED_UCB_C, Search
 from sbnc.planners.sbnc_experimental import FINE_KEEP_FIRST_ACTIONS
 from sbnc.planners.sbpc import standardized_weights
-from sbnc.selection import UCB, FirstPlayUCB, Widened, best_values, mean_values
-from sbnc.tree import ValueTransform
+from sbnc.search.selection import UCB, FirstPlayUCB, Widened, best_values, mean_values
+from sbnc.search.tree import ValueTransform
 from sbnc_cli.argtypes import positive_int
 
 PLANNER = "sbnc-experimental"

@@ -29,7 +29,7 @@ from common import host_metadata
 from engine_agreement import random_controls, rel_diff
 
 from sbnc.backends import MJXBackend, require_warp
-from sbnc.io import write_json
+from sbnc.io.files import write_json
 from sbnc.tasks import get_task
 
 FIELDS = ("qpos", "qvel", "sensordata")

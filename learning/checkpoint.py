@@ -39,8 +39,8 @@ import torch
 
 import sbnc
 from learning.prior import Prior, PriorNet, check_fits
-from sbnc.io import write_atomic
-from sbnc.provenance import git_commit
+from sbnc.io.files import write_atomic
+from sbnc.io.provenance import git_commit
 
 if TYPE_CHECKING:
     from sbnc.tasks import Task

@@ -22,10 +22,10 @@ import numpy as np
 
 from learning.prior import Prior, warm_start
 from sbnc.backends import Backend
-from sbnc.io import write_atomic
-from sbnc.outputs import one_line
+from sbnc.infra.progress import bar
+from sbnc.io.files import write_atomic
+from sbnc.io.outputs import one_line
 from sbnc.planners import Planner
-from sbnc.progress import bar
 from sbnc.tasks import ModelParams, SimState, Task
 
 

@@ -68,10 +68,10 @@ from learning.run_files import (
 )
 from learning.train import data_parallel_size, fit, make_optimizer
 from sbnc.backends import default_backend, get_backend
-from sbnc.io import write_json
-from sbnc.outputs import run_folder_lock
-from sbnc.progress import bar as progress_bar
-from sbnc.rollout import open_loop_cost
+from sbnc.backends.rollout import open_loop_cost
+from sbnc.infra.progress import bar as progress_bar
+from sbnc.io.files import write_json
+from sbnc.io.outputs import run_folder_lock
 from sbnc.tasks import ModelParams, SimState, get_task
 
 STATS_STATES = 4096
@@ -278,7 +278,7 @@ class SelfPlay:
     def run(self) -> dict[str, Any]:
         """Run (or finish) the learning iterations.
 
-        Holds the run folder's lock (:func:`sbnc.outputs.run_folder_lock`) throughout,
+        Holds the run folder's lock (:func:`sbnc.io.outputs.run_folder_lock`) throughout,
         so a second run on the same folder fails at once; taking it removes the
         temporaries a killed run's writes left.
 
@@ -287,7 +287,7 @@ class SelfPlay:
             l's metrics (l = 0 is the zero prior).
 
         Raises:
-            sbnc.outputs.FolderInUseError: if another process holds the folder's lock.
+            sbnc.io.outputs.FolderInUseError: if another process holds the folder's lock.
         """
         with run_folder_lock(self.out):
             return self._run()

@@ -38,7 +38,7 @@ from torch.nn.parallel import DistributedDataParallel
 
 from learning.checkpoint import to_cpu
 from learning.prior import PriorNet
-from sbnc.progress import bar as progress_bar
+from sbnc.infra.progress import bar as progress_bar
 
 
 class FitResult(NamedTuple):

@@ -27,9 +27,9 @@ import numpy as np
 
 from sbnc.backends import default_backend
 from sbnc.backends.base import Backend
-from sbnc.progress import bar
+from sbnc.infra.progress import bar
+from sbnc.infra.validation import check_int
 from sbnc.tasks.base import ModelParams, SimState, Task
-from sbnc.validation import check_int
 
 Array = jax.Array
 Observe = Callable[[int, SimState], SimState]

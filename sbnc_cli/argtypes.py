@@ -1,7 +1,7 @@
 """argparse types of every command: the core's value checks, with their reasons shown.
 
 argparse shows the message of an ``ArgumentTypeError`` but replaces a ``ValueError``'s by
-a generic ``invalid VALUE``; each type here is a check of :mod:`sbnc.argtypes` whose
+a generic ``invalid VALUE``; each type here is a check of :mod:`sbnc.infra.argtypes` whose
 ``ValueError`` becomes an ``ArgumentTypeError``, so the one-line error says what is wrong.
 """
 
@@ -14,7 +14,7 @@ import re
 from collections.abc import Callable
 from typing import Any, TypeVar
 
-from sbnc import argtypes as checks
+from sbnc.infra import argtypes as checks
 
 T = TypeVar("T")
 

@@ -52,7 +52,7 @@ class Run:
 
     def meta(self, **fields: Any) -> dict[str, Any]:
         """The result files' provenance: command, commit and device, then ``fields``."""
-        from sbnc.provenance import device_description
+        from sbnc.io.provenance import device_description
 
         return {
             "command": self.command,
@@ -113,8 +113,8 @@ class Command(ABC, Generic[ConfigT]):
 
     def __call__(self, args: argparse.Namespace) -> int:
         """Run the command from parsed arguments (the steps above); returns the exit code."""
-        from sbnc.outputs import check_outputs, run_folder_lock
-        from sbnc.provenance import git_commit
+        from sbnc.io.outputs import check_outputs, run_folder_lock
+        from sbnc.io.provenance import git_commit
 
         config = self.config(args)
         outputs = self.outputs(args, config)

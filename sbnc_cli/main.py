@@ -12,7 +12,7 @@ import sys
 from collections.abc import Sequence
 from typing import Any
 
-from sbnc.outputs import one_line
+from sbnc.io.outputs import one_line
 from sbnc_cli.process import PROCESS_SETTINGS, configure_process
 
 COMMANDS: dict[str, tuple[str, str]] = {
@@ -49,7 +49,7 @@ class VersionAction(argparse.Action):
         super().__init__(option_strings, dest, nargs=0, default=default, help=help)
 
     def __call__(self, parser, namespace, values, option_string=None):
-        from sbnc.provenance import code_version
+        from sbnc.io.provenance import code_version
 
         print(f"sbnc {code_version()}")
         parser.exit(0)
@@ -113,7 +113,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     command = f"sbnc {args.command}"
     try:
         configure_process(args)
-        from sbnc.diagnostics import count_divergences
+        from sbnc.infra.diagnostics import count_divergences
 
         with count_divergences() as divergences:
             code = args.func(args)

@@ -157,7 +157,7 @@ class Plan(Command[PlanSetup]):
         )
 
     def check(self, args: argparse.Namespace, config: PlanSetup) -> None:
-        from sbnc.limits import check_plan_size
+        from sbnc.infra.limits import check_plan_size
 
         mpc = args.mode == "mpc"
         request = (
@@ -182,8 +182,8 @@ class Plan(Command[PlanSetup]):
         import numpy as np
 
         from sbnc.backends import get_backend
-        from sbnc.io import write_json
-        from sbnc.provenance import device_description
+        from sbnc.io.files import write_json
+        from sbnc.io.provenance import device_description
 
         task, planner, backend = config.task, config.planner, config.backend
         key = jax.random.PRNGKey(args.seed)
@@ -243,7 +243,7 @@ class Plan(Command[PlanSetup]):
                 best_x=np.asarray(state.best_x).tolist(),
             )
             if args.trace or args.plot_trace:
-                from sbnc.trace import plot_search_trace, save_trace, search_trace
+                from sbnc.planners.trace import plot_search_trace, save_trace, search_trace
 
                 trace = search_trace(state)
                 if args.trace:
@@ -267,7 +267,7 @@ class Plan(Command[PlanSetup]):
             write_json(args.json_path, payload)
             print(f"wrote {args.json_path}")
         if args.plot:
-            from sbnc.plotting import plot_cost_curves
+            from sbnc.io.plotting import plot_cost_curves
 
             plot_cost_curves(
                 {args.planner: history[None]},

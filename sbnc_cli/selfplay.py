@@ -198,7 +198,7 @@ class SelfPlay(Command["SelfPlayConfig"]):
         return Outputs(files={"--json": args.json_path}, folder=("--out", args.out))
 
     def check(self, args: argparse.Namespace, config: SelfPlayConfig) -> None:
-        from sbnc.limits import FLOAT, Footprint, check_plan_size
+        from sbnc.infra.limits import FLOAT, Footprint, check_plan_size
         from sbnc.tasks import get_task
 
         _check_device(args.device)
@@ -225,8 +225,8 @@ class SelfPlay(Command["SelfPlayConfig"]):
 
     def execute(self, args: argparse.Namespace, config: SelfPlayConfig, run: Run) -> int:
         import learning.selfplay
-        from sbnc.io import write_json
-        from sbnc.provenance import device_description
+        from sbnc.io.files import write_json
+        from sbnc.io.provenance import device_description
 
         summary = learning.selfplay.run_selfplay(
             config, args.out, resume=args.resume, device=args.device

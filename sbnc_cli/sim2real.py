@@ -120,7 +120,7 @@ class Sim2Real(Command["Sim2RealConfig"]):
         return Outputs(folder=("--out", Path(args.out)))
 
     def check(self, args: argparse.Namespace, config: Sim2RealConfig) -> None:
-        from sbnc.limits import FLOAT, PY_FLOAT, Footprint, check_plan_size
+        from sbnc.infra.limits import FLOAT, PY_FLOAT, Footprint, check_plan_size
         from sbnc.tasks import get_task
 
         task_name = config.task_name()

@@ -101,7 +101,7 @@ class Table1(Command["Table1Config"]):
         return Outputs(files=files, folder=("--out", out_dir))
 
     def check(self, args: argparse.Namespace, config: Table1Config) -> None:
-        from sbnc.limits import PY_FLOAT, Footprint, check_plan_size
+        from sbnc.infra.limits import PY_FLOAT, Footprint, check_plan_size
         from sbnc.tasks import get_task
 
         task = get_task(config.task)

@@ -119,9 +119,9 @@ def evaluate(
 
     from learning import load_prior, warm_start
     from sbnc.backends import get_backend
+    from sbnc.backends.rollout import open_loop_cost
+    from sbnc.infra.progress import bar as progress_bar
     from sbnc.mpc import run_mpc
-    from sbnc.progress import bar as progress_bar
-    from sbnc.rollout import open_loop_cost
     from sbnc.tasks import get_task
 
     task_name = config.task_name()
@@ -262,8 +262,8 @@ def write_outputs(
     """Write fig6.png, sim2real.md, sim2real.csv and sim2real.json."""
     import numpy as np
 
-    from sbnc.io import write_csv, write_json, write_text
-    from sbnc.plotting import plot_cost_curves
+    from sbnc.io.files import write_csv, write_json, write_text
+    from sbnc.io.plotting import plot_cost_curves
 
     out_dir.mkdir(parents=True, exist_ok=True)
     curves = {k: np.asarray(v) for k, v in raw["curves_all"].items()}

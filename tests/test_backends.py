@@ -34,7 +34,7 @@ from sbnc.backends import (
     get_backend,
 )
 from sbnc.backends import c as c_backend
-from sbnc.diagnostics import mjx
+from sbnc.infra.diagnostics import mjx
 from sbnc.planners.mppi import MPPI
 from sbnc.tasks import SimState, TaskProtocol, get_task
 from sbnc.tasks.crane import Crane
@@ -363,7 +363,7 @@ import mujoco
 import scipy.sparse, scipy.special  # MJX's dependencies add their own warning filters
 state = (list(sys.meta_path), builtins.print, sys.stdout, sys.stderr, list(warnings.filters),
          mujoco.get_mju_user_warning())
-from sbnc.diagnostics import import_mjx, mjx as lazy
+from sbnc.infra.diagnostics import import_mjx, mjx as lazy
 quiet = import_mjx()
 import mujoco.mjx
 import mujoco.mjx.warp
@@ -387,7 +387,9 @@ assert abs(float(d.qpos[0]) - model.opt.timestep) < 1e-6, d.qpos
 
 
 def test_importing_the_library_prints_nothing():
-    result = _run_python("import sbnc, sbnc.planners, sbnc.tasks, sbnc.backends, sbnc.diagnostics")
+    result = _run_python(
+        "import sbnc, sbnc.planners, sbnc.tasks, sbnc.backends, sbnc.infra.diagnostics"
+    )
     assert result.returncode == 0, result.stderr[-2000:]
     assert result.stdout == "" and result.stderr == ""
 

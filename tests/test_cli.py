@@ -314,11 +314,11 @@ def test_output_folders_are_made_when_missing(tmp_path, capsys):
 def test_sizes_past_the_machine_exit_2_before_compute(
     argv, needles, capsys, no_compute, monkeypatch
 ):
-    import sbnc.limits
+    import sbnc.infra.limits
 
     # A 16 GiB machine, so the outcome does not depend on this one's memory.
-    monkeypatch.setattr(sbnc.limits, "host_memory", lambda: 16 * 2**30)
-    monkeypatch.setattr(sbnc.limits, "device_memory", lambda: None)
+    monkeypatch.setattr(sbnc.infra.limits, "host_memory", lambda: 16 * 2**30)
+    monkeypatch.setattr(sbnc.infra.limits, "device_memory", lambda: None)
     code, _, err = run(argv, capsys)
     assert_one_line_error(code, err, "more than", *needles)
 
@@ -431,7 +431,7 @@ def test_selfplay_resume_cleans_leftovers_and_opens_no_idle_writer(tmp_path, cap
 def test_progress_bars_print_plain_lines_outside_a_terminal():
     import io
 
-    from sbnc.progress import bar
+    from sbnc.infra.progress import bar
 
     log = io.StringIO()  # not a TTY
     for _ in bar(range(3), desc="outer", leave=False, file=log):

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from sbnc.backends import CBackend, MJXBackend
+from sbnc.backends.rollout import open_loop_cost, plan_costs
 from sbnc.planners import make_planner
-from sbnc.rollout import open_loop_cost, plan_costs
 
 
 def _alone(task, backend, s0, x):

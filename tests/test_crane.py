@@ -10,7 +10,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from sbnc.diagnostics import mjx
+from sbnc.infra.diagnostics import mjx
 from sbnc.tasks import get_task
 from sbnc.tasks.base import MODELS_DIR, SimState, Trajectory
 from sbnc.tasks.crane import WIDE_RANDOMIZATION, Crane, CraneRandomization

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from sbnc.backends import CBackend, MJXBackend
-from sbnc.diagnostics import mjx
+from sbnc.infra.diagnostics import mjx
 from sbnc.tasks import get_task
 
 

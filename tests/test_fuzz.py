@@ -31,7 +31,7 @@ from hypothesis.configuration import set_hypothesis_home_dir
 
 from learning import Prior
 from learning.checkpoint import make_checkpoint, save_checkpoint
-from sbnc.outputs import HOLDER_NAME
+from sbnc.io.outputs import HOLDER_NAME
 from sbnc.planners import PLANNER_NAMES
 from sbnc.tasks import get_task
 from sbnc_cli import main

@@ -8,7 +8,7 @@ import sys
 
 import pytest
 
-from sbnc.limits import plan_footprint
+from sbnc.infra.limits import plan_footprint
 from sbnc.planners import make_planner
 from sbnc.tasks import get_task
 

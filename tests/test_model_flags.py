@@ -10,7 +10,7 @@ import pytest
 
 from sbnc.backends import CBackend, MJXBackend
 from sbnc.backends.select import rollout_costs_fn
-from sbnc.diagnostics import mjx
+from sbnc.infra.diagnostics import mjx
 from sbnc.tasks import get_task
 
 

@@ -10,9 +10,9 @@ import time
 
 import pytest
 
-from sbnc import outputs
-from sbnc.io import write_json
-from sbnc.outputs import (
+from sbnc.io import outputs
+from sbnc.io.files import write_json
+from sbnc.io.outputs import (
     HOLDER_NAME,
     LOCK_NAME,
     FolderInUseError,
@@ -88,7 +88,7 @@ def test_a_symbolic_link_loop_is_refused_in_one_line(tmp_path):
 
 HOLD = """
 import sys, time
-from sbnc.outputs import run_folder_lock
+from sbnc.io.outputs import run_folder_lock
 with run_folder_lock(sys.argv[1], command="holder"):
     print("held", flush=True)
     time.sleep(60)

@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 
 import sbnc
-from sbnc import provenance
+from sbnc.io import provenance
 from sbnc.tasks.base import MODELS_DIR, Task
 
 REPO = Path(__file__).resolve().parents[1]

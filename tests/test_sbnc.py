@@ -16,9 +16,9 @@ from sbnc.planners import make_planner
 from sbnc.planners.mppi import MPPI
 from sbnc.planners.sbnc import KEEP_FIRST_ACTIONS, SBNC, Search
 from sbnc.planners.sbnc_experimental import ExperimentalSBNC
-from sbnc.selection import UCB, FirstPlayUCB, Widened
+from sbnc.planners.trace import plot_search_trace, save_trace, search_trace
+from sbnc.search.selection import UCB, FirstPlayUCB, Widened
 from sbnc.tasks import get_task
-from sbnc.trace import plot_search_trace, save_trace, search_trace
 
 SAMPLES = 8
 

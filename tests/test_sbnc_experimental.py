@@ -10,7 +10,7 @@ from tree_checks import check_tree, unbatch
 from sbnc.planners.mppi import MPPI
 from sbnc.planners.sbnc import SBNC, Search
 from sbnc.planners.sbnc_experimental import ExperimentalSBNC, sample_split
-from sbnc.selection import UCB, best_values
+from sbnc.search.selection import UCB, best_values
 from sbnc.tasks import get_task
 
 SAMPLES = 8
@@ -96,7 +96,7 @@ def test_annealed_keep_and_theta_floor(small):
 
 def test_variance_reading_takes_the_square_root():
     """noise_reading="variance": Sigma = theta diag(k/K)^psi, so std = sqrt(theta) ramp^(psi/2)."""
-    from sbnc.noise import noise_std
+    from sbnc.planners.noise import noise_std
 
     small_task = get_task("point_mass", num_knots=4, steps_per_knot=2)
     planner = ExperimentalSBNC(

@@ -11,11 +11,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from sbnc.noise import covariance, noise_std
 from sbnc.planners import make_planner
 from sbnc.planners.dial import DIAL
 from sbnc.planners.mbd import MBD
 from sbnc.planners.mppi import MPPI
+from sbnc.planners.noise import covariance, noise_std
 from sbnc.planners.sbpc import masked_softmax, mppi_weights
 from sbnc.tasks.base import Trajectory
 

@@ -13,7 +13,7 @@ import torch
 
 from learning import Prior
 from learning.checkpoint import make_checkpoint, save_checkpoint
-from sbnc.rollout import open_loop_cost
+from sbnc.backends.rollout import open_loop_cost
 from sbnc.tasks import get_task
 from sbnc.tasks.crane import PUBLISHED_RANDOMIZATION, CraneRandomization
 from sbnc_cli import main

@@ -122,10 +122,10 @@ def test_unwritable_out_is_refused_before_the_sweep(tmp_path, capsys, monkeypatc
 
 
 def test_seeds_past_the_machine_are_refused_before_the_sweep(capsys, monkeypatch):
-    import sbnc.limits
+    import sbnc.infra.limits
     from sbnc.experiments import table1
 
-    monkeypatch.setattr(sbnc.limits, "host_memory", lambda: 16 * 2**30)
+    monkeypatch.setattr(sbnc.infra.limits, "host_memory", lambda: 16 * 2**30)
     monkeypatch.setattr(table1, "run_sweep", lambda *a, **k: pytest.fail("swept"))
     code, _, err = run(["table1", "--task", "pendulum", "--seeds", "1000000"], capsys)
     assert code == 2 and len(err.strip().splitlines()) == 1, err
@@ -205,7 +205,7 @@ def test_table1_resume_keeps_finished_planners(tmp_path, capsys):
     import dataclasses
 
     from sbnc.experiments.table1 import PARTIAL, Table1Config, _config_json, run_sweep
-    from sbnc.io import write_json
+    from sbnc.io.files import write_json
 
     config = Table1Config(
         task="pendulum", thetas=(0.3,), seeds=1, iterations=2, samples=4, planners=("mppi", "ps")

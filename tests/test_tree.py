@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 from tree_checks import check_tree, unbatch
 
-from sbnc import tree as tree_lib
-from sbnc.selection import UCB, FirstPlayUCB, Widened, best_values, mean_values, ucb_scores
+from sbnc.search import tree as tree_lib
+from sbnc.search.selection import UCB, FirstPlayUCB, Widened, best_values, mean_values, ucb_scores
 
 
 def random_search(key, capacity, num_actions, expansions, c=1.0):

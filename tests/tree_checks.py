@@ -6,7 +6,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from sbnc.selection import best_values, mean_values
+from sbnc.search.selection import best_values, mean_values
 
 
 def unbatch(state, i=0):

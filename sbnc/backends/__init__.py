@@ -8,7 +8,7 @@ vmapped MJX rollouts of contact-rich models can deadlock XLA's CPU runtime).
 
 The C backend counts its diverging rollouts instead of letting MuJoCo print a warning per
 rollout; :func:`count_divergences` and :func:`divergence_counts` (from
-:mod:`sbnc.diagnostics`) read the tally.
+:mod:`sbnc.infra.diagnostics`) read the tally.
 
 ``auto`` without a shape is the platform's default (C on a CPU, MJX on an accelerator);
 :func:`~sbnc.backends.select.choose_backend` picks by measured cost for a batch shape, and
@@ -24,7 +24,7 @@ from sbnc.backends.base import Backend
 from sbnc.backends.c import CBackend
 from sbnc.backends.mjx import MJXBackend, require_warp
 from sbnc.backends.select import Choice, choose_backend, resolved_auto, resolving_auto
-from sbnc.diagnostics import count_divergences, divergence_counts
+from sbnc.infra.diagnostics import count_divergences, divergence_counts
 
 BACKEND_NAMES: tuple[str, ...] = ("auto", "mjx", "c", "warp")
 BACKEND_HELP = (

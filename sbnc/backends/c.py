@@ -23,10 +23,10 @@ and the next rollout creates them again.
 
 A diverging rollout makes MuJoCo warn ("Nan, Inf or huge value in QACC at DOF ..."), which
 it would print (and log to ``MUJOCO_LOG.TXT``) once per rollout. The warnings are silenced
-while the rollouts run (:func:`sbnc.diagnostics.mujoco_warnings_silenced`, the previous
+while the rollouts run (:func:`sbnc.infra.diagnostics.mujoco_warnings_silenced`, the previous
 handler restored after) and every batch's rollouts and diverged rollouts are counted
-(:func:`sbnc.diagnostics.record_rollouts`), for a command to report as one line through
-:func:`~sbnc.diagnostics.count_divergences`.
+(:func:`sbnc.infra.diagnostics.record_rollouts`), for a command to report as one line through
+:func:`~sbnc.infra.diagnostics.count_divergences`.
 
 Where MuJoCo's C and MJX implementations differ, so do the backends: under the
 ``implicitfast`` integrator the C engine keeps only the velocity derivatives within one
@@ -50,7 +50,7 @@ import mujoco
 import numpy as np
 from mujoco import rollout as mj_rollout
 
-from sbnc import diagnostics
+from sbnc.infra import diagnostics
 from sbnc.tasks.base import ModelParams, SimState, TaskProtocol, Trajectory
 
 _FULL = mujoco.mjtState.mjSTATE_FULLPHYSICS.value

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import jax
 
-from sbnc.diagnostics import mjx
+from sbnc.infra.diagnostics import mjx
 from sbnc.tasks.base import ModelParams, SimState, TaskProtocol, Trajectory
 
 

@@ -39,7 +39,7 @@ import mujoco
 from sbnc.backends.base import Backend
 from sbnc.backends.c import CBackend
 from sbnc.backends.mjx import MJXBackend
-from sbnc.io import write_json
+from sbnc.io.files import write_json
 from sbnc.tasks.base import TaskProtocol
 
 CANDIDATES: tuple[str, ...] = ("mjx", "c")

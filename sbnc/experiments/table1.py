@@ -122,7 +122,7 @@ def run_sweep(
     import numpy as np
 
     from sbnc.backends import get_backend
-    from sbnc.progress import bar as progress_bar
+    from sbnc.infra.progress import bar as progress_bar
     from sbnc.tasks import get_task
 
     task = get_task(config.task)
@@ -179,7 +179,7 @@ def run_sweep(
         out["configs"][name] = planner.config_dict()
         out["dynamics_evaluations"] = int(result.dynamics_evaluations[0])
         if name.startswith("sbnc") and "trace" not in out:
-            from sbnc.trace import search_trace
+            from sbnc.planners.trace import search_trace
 
             index = trace_theta * seeds
             out["trace"] = search_trace(jax.tree.map(lambda a, i=index: a[i], result.final))
@@ -244,8 +244,8 @@ def write_outputs(
     """
     import numpy as np
 
-    from sbnc.io import write_csv, write_json, write_text
-    from sbnc.plotting import plot_cost_curves
+    from sbnc.io.files import write_csv, write_json, write_text
+    from sbnc.io.plotting import plot_cost_curves
 
     out_dir.mkdir(parents=True, exist_ok=True)
     cols = [column(n) for n in raw["final"]]
@@ -294,7 +294,7 @@ def write_outputs(
     written.append(fig3)
 
     if "trace" in raw:
-        from sbnc.trace import plot_search_trace
+        from sbnc.planners.trace import plot_search_trace
 
         for param in ("theta", "psi"):
             path = out_dir / f"fig4_{param}.png"
@@ -309,7 +309,7 @@ def _config_json(config: Table1Config) -> dict[str, Any]:
 
 def write_partial(path: Path, config: Table1Config, raw: dict[str, Any]) -> None:
     """Write the raw numbers of the planners finished so far, for :func:`read_partial`."""
-    from sbnc.io import write_json
+    from sbnc.io.files import write_json
 
     write_json(path, {"config": _config_json(config), **raw})
 

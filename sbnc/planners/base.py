@@ -32,19 +32,19 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from sbnc.backends import default_backend
 from sbnc.backends.base import Backend
-from sbnc.mpc import MPCResult, run_mpc
-from sbnc.planners.sbpc import evaluate_candidates, record
-from sbnc.planners.state import PlannerState, PlanResult, Proposal
-from sbnc.progress import advance_plan_bar, plan_bar
-from sbnc.rollout import plan_costs
-from sbnc.tasks.base import ModelParams, SimState, Task
-from sbnc.validation import (
+from sbnc.backends.rollout import plan_costs
+from sbnc.infra.progress import advance_plan_bar, plan_bar
+from sbnc.infra.validation import (
     check_int,
     check_plan_inputs,
     check_positive,
     check_run_inputs,
     state_batch_size,
 )
+from sbnc.mpc import MPCResult, run_mpc
+from sbnc.planners.sbpc import evaluate_candidates, record
+from sbnc.planners.state import PlannerState, PlanResult, Proposal
+from sbnc.tasks.base import ModelParams, SimState, Task
 
 Array = jax.Array
 

@@ -14,7 +14,7 @@ from typing import Any, NamedTuple
 
 from sbnc.planners.sbnc import KEEP_FIRST_ACTIONS, TUNED_SEARCH, TUNED_UCB_C, Search
 from sbnc.planners.sbpc import mppi_weights
-from sbnc.selection import UCB, FirstPlayUCB, best_values
+from sbnc.search.selection import UCB, FirstPlayUCB, best_values
 from sbnc.tasks import TASK_NAMES
 
 

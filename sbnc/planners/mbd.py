@@ -7,10 +7,10 @@ from dataclasses import dataclass
 import jax
 import jax.numpy as jnp
 
+from sbnc.infra.validation import check_interval, check_positive
 from sbnc.planners.base import Planner
 from sbnc.planners.sbpc import standardized_weights, weighted_mean
 from sbnc.planners.state import PlannerState, Proposal
-from sbnc.validation import check_interval, check_positive
 
 
 @dataclass(frozen=True)

@@ -6,11 +6,11 @@ from dataclasses import dataclass
 
 import jax
 
-from sbnc.noise import noise_std
+from sbnc.infra.validation import check_positive
 from sbnc.planners.base import Planner
+from sbnc.planners.noise import noise_std
 from sbnc.planners.sbpc import mppi_mean
 from sbnc.planners.state import PlannerState, Proposal
-from sbnc.validation import check_positive
 
 
 @dataclass(frozen=True)

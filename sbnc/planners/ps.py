@@ -7,8 +7,8 @@ from dataclasses import dataclass
 import jax
 import jax.numpy as jnp
 
-from sbnc.noise import noise_std
 from sbnc.planners.base import Planner
+from sbnc.planners.noise import noise_std
 from sbnc.planners.state import PlannerState, Proposal
 
 

@@ -3,7 +3,8 @@
 The search MDP's state is z = [x, theta, psi] (plus the PRNG key its next SBPC steps
 draw from); an action a = (a1, a2) scales the noise parameters and triggers one SBPC
 step of eq. (2)-(3) with the noise Sigma(theta, psi) of eq. (5). The search is
-:mod:`sbnc.search` over the array tree of :mod:`sbnc.tree`, held in ``PlannerState.aux``;
+:mod:`sbnc.search.step` over the array tree of :mod:`sbnc.search.tree`, held in
+``PlannerState.aux``;
 SBNC fills the shared step template's ``propose`` (select a node and an action) and
 ``update`` (the weighted mean, then expand), so every step spends exactly one SBPC step
 and SBNC runs under the same ``plan``/``mpc`` loops and budget accounting as the
@@ -26,14 +27,19 @@ from typing import ClassVar, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from sbnc import search as search_lib
-from sbnc.noise import noise_std
+from sbnc.infra.validation import (
+    check_interval,
+    check_nonnegative,
+    check_positive,
+    check_scale_pair,
+)
 from sbnc.planners.base import Planner
+from sbnc.planners.noise import noise_std
 from sbnc.planners.sbpc import SampleWeights, mppi_weights, standardized_weights, weighted_mean
 from sbnc.planners.state import PlannerState, Proposal
-from sbnc.selection import UCB, FirstPlayUCB, best_values, mean_values
-from sbnc.tree import Scorer, ValueTransform
-from sbnc.validation import check_interval, check_nonnegative, check_positive, check_scale_pair
+from sbnc.search import step as search_lib
+from sbnc.search.selection import UCB, FirstPlayUCB, best_values, mean_values
+from sbnc.search.tree import Scorer, ValueTransform
 
 Array = jax.Array
 
@@ -61,11 +67,12 @@ class Search:
 
     Attributes:
         selection: the selection rule (mctx's action selection), e.g.
-            :class:`~sbnc.selection.UCB` (Alg. 1), :class:`~sbnc.selection.FirstPlayUCB`
-            or :class:`~sbnc.selection.Widened`; any :data:`sbnc.tree.Scorer`.
+            :class:`~sbnc.search.selection.UCB` (Alg. 1),
+            :class:`~sbnc.search.selection.FirstPlayUCB` or
+            :class:`~sbnc.search.selection.Widened`; any :data:`sbnc.search.tree.Scorer`.
         value: the value transform of the backup (mctx's qtransform):
-            :func:`~sbnc.selection.mean_values` (Alg. 1) or
-            :func:`~sbnc.selection.best_values` (a node is worth its subtree's best cost).
+            :func:`~sbnc.search.selection.mean_values` (Alg. 1) or
+            :func:`~sbnc.search.selection.best_values` (a node is worth its subtree's best cost).
         weights: the inner SBPC step's sample weights:
             :func:`~sbnc.planners.sbpc.mppi_weights` (eq. (3), softmax(-J / lambda)) or
             :func:`~sbnc.planners.sbpc.standardized_weights` (MBD's rule, independent of
@@ -208,8 +215,8 @@ class SBNC(Planner):
         ``sbnc plan --first-play`` changes only the urgency of either registered SBNC.
 
         Raises:
-            ValueError: if the selection is no :class:`~sbnc.selection.UCB` or
-                :class:`~sbnc.selection.FirstPlayUCB`.
+            ValueError: if the selection is no :class:`~sbnc.search.selection.UCB` or
+                :class:`~sbnc.search.selection.FirstPlayUCB`.
         """
         rule = self.search.selection
         if not isinstance(rule, UCB | FirstPlayUCB):

@@ -15,9 +15,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from sbnc import search as search_lib
-from sbnc import tree as tree_lib
-from sbnc.noise import noise_std
+from sbnc.infra.validation import check_int, check_scale_pair
+from sbnc.planners.noise import noise_std
 from sbnc.planners.sbnc import (
     SBNC,
     NodeData,
@@ -26,8 +25,9 @@ from sbnc.planners.sbnc import (
     child_keys,
 )
 from sbnc.planners.state import PlannerState, Proposal
-from sbnc.selection import UCB
-from sbnc.validation import check_int, check_scale_pair
+from sbnc.search import step as search_lib
+from sbnc.search import tree as tree_lib
+from sbnc.search.selection import UCB
 
 Array = jax.Array
 
@@ -75,7 +75,7 @@ class ExperimentalSBNC(SBNC):
     batched expansion, the literal action ordering and a depth cap.
 
     Attributes:
-        max_depth: the deepest a node may lie (None: no limit; see :func:`sbnc.tree.select`).
+        max_depth: the deepest a node may lie (None: no limit; see :func:`sbnc.search.tree.select`).
         rollout_depth: d, SBPC steps that continue from each new node with
             ``rollout_action`` before its value (the lowest cost of the node and those
             steps) is backed up; each counts against the budget (0: none).

@@ -94,8 +94,8 @@ class PlanResult(NamedTuple):
     """The outcome of planning a batch of initial states.
 
     ``cost`` is what to report: the cost of the returned plan, re-simulated alone
-    (:func:`sbnc.rollout.plan_costs`). ``search_cost`` and ``cost_history`` are the search's
-    own scores, read inside batches of N + 1 sequences; on MJX they can differ from it.
+    (:func:`sbnc.backends.rollout.plan_costs`). ``search_cost`` and ``cost_history`` are the
+    search's own scores, read inside batches of N + 1 sequences; on MJX they can differ from it.
 
     Attributes:
         best_x: best control knots per state, (B, K, m).

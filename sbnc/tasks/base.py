@@ -16,7 +16,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from sbnc.diagnostics import mjx
+from sbnc.infra.diagnostics import mjx
 
 Array = jax.Array
 ModelParams = dict[str, Array]

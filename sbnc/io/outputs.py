@@ -29,7 +29,7 @@ import sys
 from collections.abc import Iterator, Mapping
 from pathlib import Path
 
-from sbnc.io import temporary_path, write_json
+from sbnc.io.files import temporary_path, write_json
 
 LOCK_NAME = ".sbnc.lock"
 """The lock file of a run folder."""

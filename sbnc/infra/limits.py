@@ -19,7 +19,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from sbnc.argtypes import INT32_MAX
+from sbnc.infra.argtypes import INT32_MAX
 
 FLOAT = 4
 """Bytes of a float32 (every planner array)."""
@@ -157,7 +157,7 @@ def _leaves(task: Any) -> list:
     """The arrays of the task's default ``mjx.Data``."""
     import jax
 
-    from sbnc.diagnostics import mjx
+    from sbnc.infra.diagnostics import mjx
 
     return jax.tree.leaves(mjx.make_data(task.mjx_model))
 

@@ -1,7 +1,7 @@
 """One search step over the array tree, with optional rollouts, as pure functions.
 
 A search spends its budget one transition at a time. Each transition either expands the
-node that :func:`sbnc.tree.select` picks, or, with a rollout depth d > 0, is one of the
+node that :func:`sbnc.search.tree.select` picks, or, with a rollout depth d > 0, is one of the
 d steps that continue from a freshly expanded node before its value is backed up. The
 progress of a rollout is part of the search state (``phase``, ``leaf``, ``carry``), so a
 planner step that spends exactly one transition can stop and resume anywhere inside
@@ -19,7 +19,7 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from sbnc import tree as tree_lib
+from sbnc.search import tree as tree_lib
 
 Array = jax.Array
 

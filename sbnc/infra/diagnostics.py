@@ -6,7 +6,7 @@ MuJoCo's warning handler are all left as they are):
 
 - **MJX's import notice.** ``mujoco.mjx.warp`` prints "Failed to import warp: ..." and
   "Failed to import mujoco_warp: ..." when the optional Warp backend is not installed.
-  :func:`import_mjx` (and the module attribute ``mjx``: ``from sbnc.diagnostics import
+  :func:`import_mjx` (and the module attribute ``mjx``: ``from sbnc.infra.diagnostics import
   mjx``) imports MJX with a no-op ``print`` in that one module's namespace during its
   import; every sbnc module imports MJX through it.
 - **MuJoCo's per-step warnings.** A diverging simulation makes the C engine call
@@ -99,7 +99,7 @@ def import_mjx() -> ModuleType:
 
 
 def __getattr__(name: str) -> Any:
-    # ``from sbnc.diagnostics import mjx``: imported on first use, so that importing this
+    # ``from sbnc.infra.diagnostics import mjx``: imported on first use, so that importing this
     # module (e.g. for the divergence counters) loads neither JAX nor MJX.
     if name == "mjx":
         return import_mjx()

@@ -1,7 +1,7 @@
 """The search's pluggable pieces: value transforms and selection rules, as in mctx.
 
 mctx's ``search`` takes its action-selection functions and its ``qtransform`` as
-arguments; :func:`sbnc.tree.select` takes the same two pieces:
+arguments; :func:`sbnc.search.tree.select` takes the same two pieces:
 
 - a value transform (mctx's qtransform), ``(tree) -> (C,)`` values in [0, 1], 1 best:
   :func:`mean_values` (Alg. 1: the mean backed-up cost, normalised) or :func:`best_values`
@@ -26,8 +26,8 @@ from dataclasses import dataclass
 import jax
 import jax.numpy as jnp
 
-from sbnc.tree import ROOT, UNSET, Scorer, Tree
-from sbnc.validation import check_int, check_interval, check_nonnegative, check_positive
+from sbnc.infra.validation import check_int, check_interval, check_nonnegative, check_positive
+from sbnc.search.tree import ROOT, UNSET, Scorer, Tree
 
 Array = jax.Array
 

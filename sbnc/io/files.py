@@ -23,7 +23,7 @@ def temporary_path(path: str | Path) -> Path:
     """Where :func:`write_atomic` writes ``path``'s content before renaming it.
 
     A unique dot-name in the same folder, ``.NAME.PID.HEX.tmp``: the pid says whose it
-    is, and :func:`sbnc.outputs.remove_temporaries` recognises (and removes) the ones a
+    is, and :func:`sbnc.io.outputs.remove_temporaries` recognises (and removes) the ones a
     killed write left.
     """
     path = Path(path)

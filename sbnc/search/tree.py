@@ -8,7 +8,7 @@ independent searches at once.
 
 Statistics are costs (lower is better). Each node keeps the sum, count and least of the
 *finite* costs backed up through it, and the tree the range of finite costs backed up
-so far; a value transform (:mod:`sbnc.selection`) turns them into values in [0, 1] for
+so far; a value transform (:mod:`sbnc.search.selection`) turns them into values in [0, 1] for
 selection. A non-finite cost enters no sum and counts as the worst value.
 
 Visits follow Algorithm 1: a backup from a node adds one visit to it and to each of its
@@ -116,10 +116,10 @@ Scorer = Callable[[Tree, Array, Array], Array]
 """A selection rule: ``(tree, values, node) -> (A,)`` scores of the node's actions, given
 every node's value; the highest is followed (ties to the lowest index). Pass one to
 :func:`select`, as mctx passes its ``interior_action_selection_fn``
-(:mod:`sbnc.selection` has Alg. 1's and its variants)."""
+(:mod:`sbnc.search.selection` has Alg. 1's and its variants)."""
 ValueTransform = Callable[[Tree], Array]
 """How backed-up statistics become values: ``tree -> (C,)`` values in [0, 1], 1 best
-(mctx's ``qtransform``; :func:`sbnc.selection.mean_values` is Alg. 1's)."""
+(mctx's ``qtransform``; :func:`sbnc.search.selection.mean_values` is Alg. 1's)."""
 
 
 def select(
@@ -131,7 +131,7 @@ def select(
 
     Args:
         tree: the tree.
-        scorer: the selection rule (see :mod:`sbnc.selection`, or any :data:`Scorer`).
+        scorer: the selection rule (see :mod:`sbnc.search.selection`, or any :data:`Scorer`).
         value: the value transform the rule scores with.
         max_depth: the deepest a node may lie (edges from the root); None for no limit.
             The descent stops at a node of depth ``max_depth - 1`` and returns its chosen

@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from sbnc.io import write_atomic, write_json
+from sbnc.io.files import write_atomic, write_json
 from sbnc.planners.state import PlannerState
 
 

@@ -8,7 +8,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from sbnc.io import write_atomic
+from sbnc.io.files import write_atomic
 
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
