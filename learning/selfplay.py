@@ -10,19 +10,8 @@ For l = 1 ... N_l:
 3. evaluate on a fixed set of held-out states; write the dataset, the checkpoints and
    the logs.
 
-Evaluation, on the same held-out states and planner keys every iteration:
-
-- ``heldout/prior_cost``: mean cost-to-go of pi_LM alone, its plan rolled out open loop;
-- ``heldout/hybrid_cost``: mean final cost of pi_SBPC+LM after ``planner_iterations``;
-- ``heldout/iterations_to_threshold``: mean number of iterations pi_SBPC+LM needs to
-  reach the *threshold*, defined per state as the final cost of the planner without a
-  prior (the zero prior of eq. (11)) on that state, measured once at l = 0. A state that
-  never reaches it counts as ``planner_iterations + 1``; ``heldout/reached_fraction``
-  is the share that do. At l = 0 the threshold is reached by construction.
-
-The same four metrics under ``ood/`` are measured on the same states and keys under
-f_real out of distribution: one model per held-out state drawn (once per run) from
-``ood_randomization``, the threshold being the zero prior's final cost there.
+Evaluation (:mod:`learning.heldout`) is on the same held-out states and planner keys every
+iteration, under f_sim (``heldout/*``) and under f_real out of distribution (``ood/*``).
 
 Run folder layout::
 
@@ -39,7 +28,6 @@ that is killed and resumed ends bit-for-bit where an uninterrupted run ends.
 from __future__ import annotations
 
 import time
-from functools import cached_property
 from pathlib import Path
 from typing import Any
 
@@ -57,6 +45,19 @@ from learning.checkpoint import (
 )
 from learning.config import SelfPlayConfig
 from learning.dataset import Dataset, load_dataset, plan_states, save_dataset, validation_mask
+from learning.heldout import (
+    INIT,
+    PARAMS,
+    PLAN,
+    SPLIT,
+    STATES,
+    STATS,
+    TRAIN,
+    HeldOut,
+    draw_params,
+    stream_key,
+    stream_seed,
+)
 from learning.prior import Prior, state_statistics
 from learning.run_files import (
     check_datasets,
@@ -68,7 +69,6 @@ from learning.run_files import (
 )
 from learning.train import data_parallel_size, fit, make_optimizer
 from sbnc.backends import default_backend, get_backend
-from sbnc.backends.rollout import open_loop_cost
 from sbnc.infra.progress import bar as progress_bar
 from sbnc.io.files import write_json
 from sbnc.io.outputs import run_folder_lock
@@ -78,43 +78,8 @@ STATS_STATES = 4096
 """Draws from rho that fix the prior's input normalisation at l = 0. rho does not change
 over the run, so the statistics are computed once rather than per dataset."""
 
-# Purposes of the PRNG streams derived from (seed, l); fixed so that runs stay comparable.
-_STATES, _PLAN, _SPLIT, _TRAIN, _INIT, _EVAL_STATES, _EVAL_PLAN, _STATS, _PARAMS, _OOD = range(10)
-
 BEST_METRIC = "heldout/prior_cost"
 """The metric (lower is better) that picks ``best.pt``."""
-
-
-# ---------------------------------------------------------------------------
-# Evaluation
-# ---------------------------------------------------------------------------
-
-
-def iterations_to_threshold(cost_history: np.ndarray, threshold: np.ndarray) -> np.ndarray:
-    """1-based first iteration whose best cost is <= the state's threshold.
-
-    Args:
-        cost_history: (B, T) best cost after each iteration.
-        threshold: (B,) per-state thresholds.
-
-    Returns:
-        (B,) integers; T + 1 for a state that never reaches its threshold.
-    """
-    reached = cost_history <= threshold[:, None]
-    return np.where(reached.any(axis=1), np.argmax(reached, axis=1) + 1, cost_history.shape[1] + 1)
-
-
-# ---------------------------------------------------------------------------
-# The run
-# ---------------------------------------------------------------------------
-
-
-def _key(seed: int, iteration: int, purpose: int) -> jax.Array:
-    return jax.random.fold_in(jax.random.fold_in(jax.random.PRNGKey(seed), iteration), purpose)
-
-
-def _torch_seed(seed: int, iteration: int, purpose: int) -> int:
-    return int(np.random.SeedSequence([seed, iteration, purpose]).generate_state(1, np.uint64)[0])
 
 
 class SelfPlay:
@@ -154,6 +119,7 @@ class SelfPlay:
         self.task = get_task(config.task)
         self.planner = config.make_planner()
         self.backend = None if config.backend is None else get_backend(config.backend)
+        self.heldout = HeldOut(config, self.task, self._plan, self.backend)
         self.resumed: dict[str, Any] | None = None
         # Dot files are temporaries a killed write may have left; they are no checkpoints.
         in_use = self.checkpoints.is_dir() and any(
@@ -171,23 +137,6 @@ class SelfPlay:
             )
 
     # -- pieces ---------------------------------------------------------------
-
-    @cached_property
-    def eval_states(self) -> SimState:
-        """The held-out states of every evaluation (drawn once per run from the seed)."""
-        return self.task.sample_initial_states(
-            _key(self.config.seed, 0, _EVAL_STATES), self.config.eval_states
-        )
-
-    @cached_property
-    def ood_params(self) -> ModelParams:
-        """The out-of-distribution f_real of each held-out state (drawn once per run)."""
-        return self._draw_params(
-            _key(self.config.seed, 0, _OOD), self.config.eval_states, self.config.ood_randomization
-        )
-
-    def _draw_params(self, key: jax.Array, num: int, ranges: Any) -> ModelParams:
-        return jax.vmap(lambda k: self.task.randomize_params(k, ranges))(jax.random.split(key, num))
 
     def _plan(
         self,
@@ -209,37 +158,6 @@ class SelfPlay:
             desc=desc if self.progress else None,
             params=params,
         )
-
-    def _evaluate(
-        self, prior: Prior, thresholds: dict[str, np.ndarray] | None
-    ) -> tuple[dict, dict[str, np.ndarray]]:
-        """Held-out metrics of ``prior`` under f_sim and out of distribution.
-
-        With no thresholds yet (the zero prior), this evaluation defines them.
-        """
-        s0, metrics, measured = self.eval_states, {}, {}
-        x = prior(self.task.state_vector(s0))
-        for group, params in (("heldout", None), ("ood", self.ood_params)):
-            prior_cost = np.asarray(
-                open_loop_cost(self.task, s0, x, backend=self.backend, params_batch=params)
-            )
-            where = "held-out states" if group == "heldout" else "out-of-distribution f_real"
-            label = f"evaluate pi_SBPC+LM on {len(s0.qpos)} {where}"
-            plans = self._plan(prior, s0, _key(self.config.seed, 0, _EVAL_PLAN), label, params)
-            threshold = plans.cost_history[:, -1] if thresholds is None else thresholds[group]
-            measured[group] = threshold
-            steps = iterations_to_threshold(plans.cost_history, threshold)
-            metrics.update(
-                {
-                    f"{group}/prior_cost": float(np.mean(prior_cost)),
-                    f"{group}/hybrid_cost": float(np.mean(plans.cost)),
-                    f"{group}/iterations_to_threshold": float(np.mean(steps)),
-                    f"{group}/reached_fraction": float(
-                        np.mean(steps <= plans.cost_history.shape[1])
-                    ),
-                }
-            )
-        return metrics, measured
 
     def _save(
         self,
@@ -300,16 +218,14 @@ class SelfPlay:
             stats = state_statistics(
                 np.asarray(
                     task.state_vector(
-                        task.sample_initial_states(_key(cfg.seed, 0, _STATS), STATS_STATES)
+                        task.sample_initial_states(stream_key(cfg.seed, 0, STATS), STATS_STATES)
                     )
                 )
             )
-            prior = Prior.zero(
-                task, cfg.hidden, _torch_seed(cfg.seed, 0, _INIT), stats, self.device
-            )
+            prior = Prior.zero(task, cfg.hidden, stream_seed(cfg.seed, 0, INIT), stats, self.device)
             optimizer = make_optimizer(prior.net, cfg.learning_rate)
             start = time.perf_counter()
-            metrics, thresholds = self._evaluate(prior, None)
+            metrics, thresholds = self.heldout.evaluate(prior, None)
             metrics["time/eval_s"] = time.perf_counter() - start
             run_state = {
                 "threshold": torch.from_numpy(thresholds["heldout"]),
@@ -393,14 +309,14 @@ class SelfPlay:
         cfg, task = self.config, self.task
         start = time.perf_counter()
         s0 = task.sample_initial_states(
-            _key(cfg.seed, iteration, _STATES), cfg.states_per_iteration
+            stream_key(cfg.seed, iteration, STATES), cfg.states_per_iteration
         )
         params = None
         if cfg.randomize:
-            key = _key(cfg.seed, iteration, _PARAMS)
-            params = self._draw_params(key, cfg.states_per_iteration, cfg.randomization)
+            key = stream_key(cfg.seed, iteration, PARAMS)
+            params = draw_params(task, key, cfg.states_per_iteration, cfg.randomization)
         plans = self._plan(
-            prior, s0, _key(cfg.seed, iteration, _PLAN), f"plan D^{iteration}", params
+            prior, s0, stream_key(cfg.seed, iteration, PLAN), f"plan D^{iteration}", params
         )
         dataset = Dataset(
             states=np.asarray(task.state_vector(s0)),
@@ -408,7 +324,7 @@ class SelfPlay:
             costs=plans.cost,
             cost_history=plans.cost_history,
             val_mask=validation_mask(
-                cfg.states_per_iteration, cfg.val_fraction, _key(cfg.seed, iteration, _SPLIT)
+                cfg.states_per_iteration, cfg.val_fraction, stream_key(cfg.seed, iteration, SPLIT)
             ),
         )
         meta = {
@@ -437,7 +353,7 @@ class SelfPlay:
             optimizer,
             (data.states[train], data.plans[train]),
             (data.states[val], data.plans[val]),
-            torch.Generator().manual_seed(_torch_seed(cfg.seed, iteration, _TRAIN)),
+            torch.Generator().manual_seed(stream_seed(cfg.seed, iteration, TRAIN)),
             max_epochs=cfg.max_epochs,
             batch_size=cfg.train_batch_size,
             patience=cfg.patience,
@@ -448,7 +364,7 @@ class SelfPlay:
         train_s = time.perf_counter() - start
 
         start = time.perf_counter()
-        metrics, _ = self._evaluate(prior, thresholds)
+        metrics, _ = self.heldout.evaluate(prior, thresholds)
         metrics.update(
             {
                 "loss/train": result.train_loss,

@@ -421,3 +421,22 @@ def test_randomised_selfplay_plans_each_state_under_its_own_draw_and_resumes(
     assert untimed(resumed["history"]) == untimed(result["history"])
     with pytest.raises(CheckpointMismatchError, match="randomize True"):
         SelfPlay(TINY, killed, resume=True, progress=False)
+
+
+def test_iterations_to_threshold_counts_from_one_and_marks_misses():
+    from learning.heldout import iterations_to_threshold
+
+    history = np.array([[5.0, 4.0, 3.0, 3.0], [5.0, 5.0, 5.0, 5.0], [1.0, 0.5, 0.2, 0.1]])
+    threshold = np.array([3.0, 4.9, 2.0])
+    # First iteration at or below the threshold, 1-based; a miss is T + 1.
+    np.testing.assert_array_equal(iterations_to_threshold(history, threshold), [3, 5, 1])
+
+
+def test_stream_keys_differ_by_purpose_and_iteration_and_repeat():
+    from learning.heldout import EVAL_PLAN, PLAN, stream_key, stream_seed
+
+    keys = [stream_key(0, 1, PLAN), stream_key(0, 2, PLAN), stream_key(0, 1, EVAL_PLAN)]
+    raw = [tuple(np.asarray(jax.random.key_data(k)).ravel()) for k in keys]
+    assert len(set(raw)) == 3
+    assert np.array_equal(jax.random.key_data(stream_key(0, 1, PLAN)), jax.random.key_data(keys[0]))
+    assert stream_seed(3, 1, PLAN) == stream_seed(3, 1, PLAN) != stream_seed(4, 1, PLAN)
