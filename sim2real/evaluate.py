@@ -233,20 +233,32 @@ def iterations_to_reach(curve, target: float) -> int | None:
 
 
 def summarise(raw: dict[str, Any]) -> list[dict[str, Any]]:
-    """One row per policy: final cost (mean, 95% interval), iterations, closed loop."""
+    """One row per policy: final cost (mean, 95% interval), iterations, closed loop.
+
+    Iterations to pi_SBPC's final cost are read two ways: on the mean curve against the
+    mean final cost, and per run against that run's own pi_SBPC final cost (the median
+    over runs; None where over half the runs never reach it).
+    """
     import numpy as np
+
+    from learning.heldout import iterations_to_threshold
 
     curves = {k: np.asarray(v) for k, v in raw["curves_all"].items()}
     target = float(curves["pi_SBPC"].mean(axis=0)[-1])
+    per_run = curves["pi_SBPC"][:, -1]
     rows = []
     for name in POLICIES:
         final = np.asarray(raw["final_all"][name])
         half = 1.96 * final.std() / np.sqrt(final.size)
+        median = float(np.median(iterations_to_threshold(curves[name], per_run)))
         row: dict[str, Any] = {
             "policy": name,
             "final_cost": float(final.mean()),
             "final_cost_ci95": float(half),
             "iterations_to_pi_SBPC_final": iterations_to_reach(curves[name].mean(axis=0), target),
+            "median_run_iterations_to_pi_SBPC_final": (
+                None if median > curves[name].shape[1] else median
+            ),
         }
         loop = raw["closed_loop"].get(name)
         if loop:
@@ -285,19 +297,21 @@ def write_outputs(
         f"held-out states, {cfg['iterations']} SBNC iterations (open loop); closed loop "
         f"{cfg['mpc_steps']} control steps x {cfg['mpc_iterations']} iterations per replan.",
         "",
-        "| policy | final cost (95% CI) | iterations to π_SBPC's final cost | "
+        "| policy | final cost (95% CI) | iterations to π_SBPC's final cost (mean curve) | "
+        "median run's iterations to its π_SBPC final cost | "
         "closed-loop final error | closed-loop episode cost |",
-        "|---|---|---|---|---|",
+        "|---|---|---|---|---|---|",
     ]
     for r in rows:
-        its = r["iterations_to_pi_SBPC_final"]
+        its, median = r["iterations_to_pi_SBPC_final"], r["median_run_iterations_to_pi_SBPC_final"]
         loop = [
             f"{r[k]:.4g}" if k in r else "—"
             for k in ("closed_loop_final_error", "closed_loop_episode_cost")
         ]
         md.append(
             f"| {r['policy']} | {r['final_cost']:.4g} ± {r['final_cost_ci95']:.2g} | "
-            f"{'never' if its is None else its} | {loop[0]} | {loop[1]} |"
+            f"{'never' if its is None else its} | {'never' if median is None else f'{median:g}'} | "
+            f"{loop[0]} | {loop[1]} |"
         )
     if cfg["mpc_steps"] and not raw["closed_loop"]:
         md += ["", "The closed-loop stage has not finished (open-loop results only)."]

@@ -276,3 +276,25 @@ def test_a_folder_given_as_checkpoint_is_named_as_one(tmp_path, capsys, no_evalu
     )
     assert code == 2 and "is a folder, not a checkpoint file" in err, err
     assert not (tmp_path / "o").exists()
+
+
+def test_summary_reads_iterations_on_the_mean_curve_and_per_run():
+    from sim2real.evaluate import summarise
+
+    sbpc = [[4.0, 3.0, 2.0, 1.0], [4.0, 3.0, 2.0, 2.0], [10.0, 9.0, 8.0, 7.0]]
+    hybrid = [[1.0, 1.0, 1.0, 1.0], [3.0, 2.0, 2.0, 2.0], [9.0, 9.0, 9.0, 9.0]]
+    lm = [0.5, 5.0, 8.0]
+    raw = {
+        "curves_all": {"pi_LM": [[c] * 4 for c in lm], "pi_SBPC": sbpc, "pi_SBPC+LM": hybrid},
+        "final_all": {"pi_LM": lm, "pi_SBPC": [1.0, 2.0, 7.0], "pi_SBPC+LM": [1.0, 2.0, 9.0]},
+        "closed_loop": {},
+    }
+    rows = {r["policy"]: r for r in summarise(raw)}
+    # The mean hybrid curve (4.33, 4, 4, 4) never reaches the mean final 3.33...
+    assert rows["pi_SBPC+LM"]["iterations_to_pi_SBPC_final"] is None
+    # ...while its runs reach their own pi_SBPC finals at 1, 2 and never (5): median 2.
+    assert rows["pi_SBPC+LM"]["median_run_iterations_to_pi_SBPC_final"] == 2
+    assert rows["pi_SBPC"]["median_run_iterations_to_pi_SBPC_final"] == 4
+    # pi_LM beats its run's pi_SBPC in one run of three: the median run never does.
+    assert rows["pi_LM"]["median_run_iterations_to_pi_SBPC_final"] is None
+    assert rows["pi_SBPC+LM"]["final_cost"] == pytest.approx(4.0)
