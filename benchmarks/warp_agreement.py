@@ -1,4 +1,4 @@
-"""Where does a Warp rollout leave MJX's? Per-step state and sensor differences (GPU only).
+"""Where does a Warp rollout leave MJX's? Per-step state and sensor differences.
 
 The same seeded control sequences of one task are rolled out on MJX's JAX implementation and
 on MuJoCo Warp, through ``MJXBackend.rollout``, in variants that separate the suspects:
@@ -8,11 +8,15 @@ on MuJoCo Warp, through ``MJXBackend.rollout``, in variants that separate the su
   as every planner does;
 - ``alone``: each sequence rolled out in a batch of one, against its row in the batch.
 
+The first two run once per Warp graph mode of ``--graph-modes`` (``default`` is MJX's
+choice: Warp's own graph capture on a GPU, JAX's on a CPU), since graphs replayed for
+matching buffer addresses are the GPU path the CPU never takes.
+
 For each variant it reports, per physics step, the largest absolute difference of ``qpos``,
 ``qvel`` and ``sensordata`` from MJX's (the first step where each exceeds 1e-3, and the
 values at steps 1, 10 and the last), and the relative difference of the trajectory costs.
 
-Usage (on the GPU, with warp-lang installed):
+Usage (with warp-lang installed; on a CPU it runs Warp's CPU kernels):
     python benchmarks/warp_agreement.py --task crane --sequences 8 --json warp_agreement.json
 """
 
@@ -59,6 +63,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--sequences", type=int, default=8)
     parser.add_argument("--sigma", type=float, default=0.3)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--graph-modes", nargs="+", default=["default", "NONE", "JAX"], help="Warp graph modes"
+    )
     parser.add_argument("--json", default=None)
     args = parser.parse_args(argv)
     require_warp()
@@ -66,7 +73,13 @@ def main(argv: list[str] | None = None) -> int:
     task = get_task(args.task)
     controls = random_controls(task, jax.random.PRNGKey(args.seed), args.sigma, args.sequences)
     s0 = task.initial_state()
-    engines = {"mjx": MJXBackend(), "warp": MJXBackend(name="warp", impl="warp")}
+    warps = {
+        f"warp[{mode}]": MJXBackend(
+            name="warp", impl="warp", graph_mode=None if mode == "default" else mode
+        )
+        for mode in args.graph_modes
+    }
+    engines = {"mjx": MJXBackend(), **warps}
     variants = {"plain": {}, "params": task.nominal_params()}
     rows: list[dict[str, Any]] = []
 
@@ -84,22 +97,26 @@ def main(argv: list[str] | None = None) -> int:
         return np.asarray(jax.vmap(task.trajectory_cost)(traj))
 
     for variant, params in variants.items():
-        ref, warp = (roll(e, params, controls) for e in engines)
-        record(
-            dict(
-                variant=variant,
-                departure=departure(ref, warp),
-                cost_mjx=cost(ref).tolist(),
-                cost_warp=cost(warp).tolist(),
-                cost_rel_diff=rel_diff(cost(warp), cost(ref)).tolist(),
+        ref = roll("mjx", params, controls)
+        for engine in warps:
+            warp = roll(engine, params, controls)
+            record(
+                dict(
+                    variant=variant,
+                    engine=engine,
+                    departure=departure(ref, warp),
+                    cost_mjx=cost(ref).tolist(),
+                    cost_warp=cost(warp).tolist(),
+                    cost_rel_diff=rel_diff(cost(warp), cost(ref)).tolist(),
+                )
             )
-        )
-    batched = roll("warp", {}, controls)
+    first = next(iter(warps))
+    batched = roll(first, {}, controls)
     alone = jax.tree.map(
         lambda *xs: jnp.concatenate(xs),
-        *(roll("warp", {}, controls[i : i + 1]) for i in range(args.sequences)),
+        *(roll(first, {}, controls[i : i + 1]) for i in range(args.sequences)),
     )
-    record(dict(variant="alone", departure=departure(batched, alone)))
+    record(dict(variant="alone", engine=first, departure=departure(batched, alone)))
     return 0
 
 

@@ -13,6 +13,7 @@ step from rest already differs by ~0.05 rad/s). With Euler they agree to float32
 from __future__ import annotations
 
 import copy
+import dataclasses
 import os
 import subprocess
 import sys
@@ -395,15 +396,15 @@ def test_importing_the_library_prints_nothing():
 
 
 def test_warp_backend_says_what_is_missing_in_one_line(capsys):
-    """Without warp-lang (or a GPU) ``--backend warp`` is one line and exit 2, before compute."""
+    """Without warp-lang ``--backend warp`` is one line and exit 2, before compute."""
     from mujoco.mjx import warp as mjx_warp
 
     from sbnc.backends import BACKEND_NAMES, get_backend
     from sbnc_cli import main
 
     assert "warp" in BACKEND_NAMES
-    if mjx_warp.WARP_INSTALLED and jax.default_backend() == "gpu":
-        pytest.skip("Warp can run here; the GPU test below covers it")
+    if mjx_warp.WARP_INSTALLED:
+        pytest.skip("Warp can run here; the test below covers it")
     with pytest.raises(ValueError, match="warp"):
         get_backend("warp")
     code = main(["plan", "--task", "pendulum", "--backend", "warp", "--iterations", "2"])
@@ -411,9 +412,10 @@ def test_warp_backend_says_what_is_missing_in_one_line(capsys):
     assert code == 2 and len(err) == 1 and "warp-lang" in err[0] and "Traceback" not in err[0]
 
 
-@pytest.mark.skipif(jax.default_backend() != "gpu", reason="MuJoCo Warp runs on NVIDIA GPUs")
-def test_warp_rollout_matches_mjx(pendulum):
-    """On a GPU with warp-lang, the Warp rollout follows the MJX one to float tolerance."""
+@pytest.mark.parametrize("graph_mode", [None, "NONE"])
+def test_warp_rollout_matches_mjx(pendulum, graph_mode):
+    """With warp-lang (Warp's CUDA kernels on a GPU, its CPU kernels elsewhere), the Warp
+    rollout follows the MJX one to float tolerance, whichever way it captures graphs."""
     from mujoco.mjx import warp as mjx_warp
 
     from sbnc.backends import get_backend
@@ -423,5 +425,6 @@ def test_warp_rollout_matches_mjx(pendulum):
     controls = 0.3 * jax.random.normal(jax.random.PRNGKey(0), (4, 20, pendulum.nu))
     args = (pendulum, pendulum.nominal_params(), pendulum.initial_state(), controls)
     ref = jax.jit(MJXBackend().rollout, static_argnums=0)(*args)
-    warp = jax.jit(get_backend("warp").rollout, static_argnums=0)(*args)
+    backend = dataclasses.replace(get_backend("warp"), graph_mode=graph_mode)
+    warp = jax.jit(backend.rollout, static_argnums=0)(*args)
     np.testing.assert_allclose(warp.qpos, ref.qpos, rtol=1e-4, atol=1e-5)

@@ -33,22 +33,43 @@ def _rel(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.abs(np.asarray(a, np.float64) - b) / np.maximum(np.abs(b), 1e-12)
 
 
+def _euler_crane():
+    # Under implicitfast the C engine keeps only the velocity derivatives within one
+    # kinematic tree, so the cable tendon joining boom and payload integrates unlike MJX
+    # (costs differ by 1-10%); under Euler both integrate the same equations.
+    task = get_task("crane")
+    task.mj_model.opt.integrator = mujoco.mjtIntegrator.mjINT_EULER
+    object.__setattr__(task, "mjx_model", mjx.put_model(task.mj_model))
+    return task
+
+
 @pytest.mark.parametrize(
     ("name", "tol"), [("pendulum", 1e-4), ("point_mass", 1e-4), ("crane", 1e-3)]
 )
 def test_contact_free_tasks_agree_over_a_plan(name: str, tol: float) -> None:
-    task = get_task(name)
-    if name == "crane":
-        # Under implicitfast the C engine keeps only the velocity derivatives within one
-        # kinematic tree, so the cable tendon joining boom and payload integrates unlike MJX
-        # (costs differ by 1-10%); under Euler both integrate the same equations.
-        task.mj_model.opt.integrator = mujoco.mjtIntegrator.mjINT_EULER
-        object.__setattr__(task, "mjx_model", mjx.put_model(task.mj_model))
+    task = _euler_crane() if name == "crane" else get_task(name)
     controls = _controls(task, 0.3, 8)
     mjx_cost = _costs(task, MJXBackend(), controls)
     c_cost = _costs(task, CBackend(threads=1), controls)
     assert np.all(np.isfinite(c_cost))
     assert _rel(mjx_cost, c_cost).max() <= tol
+
+
+def test_warp_simulates_the_crane_as_mjx_does() -> None:
+    """MuJoCo Warp (its CPU kernels where there is no GPU) under the same Euler check."""
+    from mujoco.mjx import warp as mjx_warp
+
+    if not mjx_warp.WARP_INSTALLED:
+        pytest.skip("warp-lang is not installed")
+    task = _euler_crane()
+    controls = _controls(task, 0.3, 8)
+    warp = jax.jit(
+        lambda u: MJXBackend(name="warp", impl="warp").rollout(
+            task, task.nominal_params(), task.initial_state(), u
+        )
+    )(controls)
+    warp_cost = np.asarray(jax.vmap(task.trajectory_cost)(warp))
+    assert _rel(warp_cost, _costs(task, MJXBackend(), controls)).max() <= 1e-3
 
 
 def _visited_states(model: mujoco.MjModel, num: int) -> list[tuple[np.ndarray, ...]]:

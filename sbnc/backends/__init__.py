@@ -38,8 +38,8 @@ def get_backend(name: str = "auto") -> Backend:
     """Return a rollout backend by name.
 
     Args:
-        name: ``"mjx"``, ``"c"``, ``"warp"`` (MJX on MuJoCo Warp, NVIDIA GPUs with
-            ``warp-lang``), or ``"auto"``: inside a
+        name: ``"mjx"``, ``"c"``, ``"warp"`` (MJX on MuJoCo Warp, with ``warp-lang``: its
+            CUDA kernels on an NVIDIA GPU, its CPU kernels elsewhere), or ``"auto"``: inside a
             :func:`~sbnc.backends.select.resolving_auto` block the backend it resolves to,
             else MJX when JAX's default device is an accelerator (GPU or TPU) and the C
             engine on a CPU.

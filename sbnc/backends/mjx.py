@@ -18,8 +18,9 @@ class MJXBackend:
     The same rollout runs on MJX's JAX implementation (``impl="jax"``, backend ``mjx``) or on
     MuJoCo Warp (``impl="warp"``, backend ``warp``): MJX dispatches ``mjx.step`` to Warp's
     CUDA kernels and captures them as CUDA graphs, the engine MuJoCo develops for many
-    small parallel rollouts on a GPU. Warp needs the ``warp-lang`` package and an NVIDIA
-    GPU; :func:`require_warp` says so in one line before anything runs.
+    small parallel rollouts on a GPU. Warp needs the ``warp-lang`` package
+    (:func:`require_warp` says so in one line before anything runs); without a GPU it runs
+    Warp's CPU kernels, slowly, which is enough to check its physics.
 
     Attributes:
         name: the backend's name.
@@ -27,11 +28,15 @@ class MJXBackend:
             on a GPU each loop iteration costs launches and a loop-condition sync, so
             unrolling trades compile time for fewer of them. 1 is the plain loop.
         impl: MJX's implementation, ``"jax"`` or ``"warp"``.
+        graph_mode: Warp only: how its kernels are captured as CUDA graphs, a name of
+            ``warp.JaxCallableGraphMode`` (``"NONE"``, ``"JAX"``, ``"WARP"``, ...); None for
+            MJX's choice (``"WARP"`` on a GPU, ``"JAX"`` on a CPU).
     """
 
     name: str = "mjx"
     unroll: int = 1
     impl: str = "jax"
+    graph_mode: str | None = None
 
     def rollout(
         self, task: TaskProtocol, params: ModelParams, s0: SimState, controls: jax.Array
@@ -51,7 +56,7 @@ class MJXBackend:
             model = task.mjx_model.replace(**params)
             data0 = mjx.make_data(model)
         else:
-            base, data0 = _warp_model_and_data(task)
+            base, data0 = _warp_model_and_data(task, self.graph_mode)
             model = base.replace(**params)
         data0 = data0.replace(qpos=s0.qpos, qvel=s0.qvel)
 
@@ -66,7 +71,8 @@ class MJXBackend:
 
 
 _WARP_MODELS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
-"""Each task's Warp model and initial data, built on first use (tasks are frozen)."""
+"""Each task's Warp model and initial data per graph mode, built on first use (tasks are
+frozen)."""
 
 
 def require_warp() -> None:
@@ -75,27 +81,29 @@ def require_warp() -> None:
 
     if not mjx_warp.WARP_INSTALLED:
         raise ValueError(
-            "the warp backend needs the warp-lang package (pip install warp-lang) and an "
-            "NVIDIA GPU; use --backend mjx or c"
+            "the warp backend needs the warp-lang package (pip install warp-lang); "
+            "use --backend mjx or c"
         )
-    if jax.default_backend() != "gpu":
-        raise ValueError("the warp backend needs an NVIDIA GPU visible to JAX; use mjx or c")
 
 
-def _warp_model_and_data(task: TaskProtocol) -> tuple[mjx.Model, mjx.Data]:
-    """The task's Warp model and default data, as concrete arrays.
+def _warp_model_and_data(task: TaskProtocol, graph_mode: str | None) -> tuple[mjx.Model, mjx.Data]:
+    """The task's Warp model (under ``graph_mode``) and default data, as concrete arrays.
 
     Both are built from the ``mujoco.MjModel`` (Warp's ``make_data`` takes no ``mjx.Model``)
     and evaluated eagerly even when the first call is traced: built inside a trace they
     would hold that trace's tracers, and the cache would leak them into the next jit.
     """
-    if task not in _WARP_MODELS:
+    cached = _WARP_MODELS.setdefault(task, {})
+    if graph_mode not in cached:
         require_warp()
+        from mujoco.mjx import warp as mjx_warp
+
+        mode = None if graph_mode is None else mjx_warp.warp.JaxCallableGraphMode[graph_mode]
         with jax.ensure_compile_time_eval():
-            model = mjx.put_model(task.mj_model, impl="warp")
+            model = mjx.put_model(task.mj_model, impl="warp", graph_mode=mode)
             data = mjx.make_data(task.mj_model, impl="warp")
-        _WARP_MODELS[task] = (_quiet_iteration_limit(model), data)
-    return _WARP_MODELS[task]
+        cached[graph_mode] = (_quiet_iteration_limit(model), data)
+    return cached[graph_mode]
 
 
 def _quiet_iteration_limit(model: mjx.Model) -> mjx.Model:
