@@ -126,8 +126,23 @@ def test_no_commit_outside_git(tmp_path):
 
 
 def test_default_is_the_running_package():
-    root = provenance.project_checkout()
+    """Without arguments, the checkout (and commit) of the sbnc package that is imported."""
     package_root = Path(sbnc.__file__).resolve().parents[1]
-    assert root is None or root == package_root
-    if root is not None:
-        assert provenance.git_commit() == _git(root, "rev-parse", "HEAD")
+    # Decided here without provenance's code: a checkout is a git top level whose
+    # pyproject.toml names this project.
+    pyproject = package_root / "pyproject.toml"
+    try:
+        toplevel = _git(package_root, "rev-parse", "--show-toplevel")
+    except (OSError, subprocess.CalledProcessError):
+        toplevel = None
+    in_checkout = (
+        toplevel is not None
+        and pyproject.is_file()
+        and Path(toplevel).resolve() == package_root
+        and 'name = "sbnc"' in pyproject.read_text()
+    )
+    if not in_checkout:
+        assert provenance.project_checkout() is None and provenance.git_commit() is None
+        return
+    assert provenance.project_checkout() == package_root
+    assert provenance.git_commit() == _git(package_root, "rev-parse", "HEAD")

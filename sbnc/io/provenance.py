@@ -35,7 +35,7 @@ def project_checkout(package_dir: Path | None = None) -> Path | None:
         The checkout's root folder, or None when the package does not run from one (or
         git is not available).
     """
-    package_dir = Path(package_dir or Path(__file__).parent).resolve()
+    package_dir = Path(package_dir or Path(sbnc.__file__).parent).resolve()
     root = package_dir.parent
     try:
         with open(root / "pyproject.toml", "rb") as f:
