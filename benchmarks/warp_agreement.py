@@ -6,9 +6,11 @@ on MuJoCo Warp, through ``MJXBackend.rollout``, in variants that separate the su
 - ``plain``: the task's model as is (``params={}``), one batch of sequences;
 - ``params``: the task's nominal parameters written back into the model (``model.replace``),
   as every planner does;
+- ``euler``: the model under the Euler integrator, where MJX, Warp and the C engine integrate
+  the same equations (on the CPU they agree to 1e-5): a gap here is not the integrator's;
 - ``alone``: each sequence rolled out in a batch of one, against its row in the batch.
 
-The first two run once per Warp graph mode of ``--graph-modes`` (``default`` is MJX's
+The first three run once per Warp graph mode of ``--graph-modes`` (``default`` is MJX's
 choice: Warp's own graph capture on a GPU, JAX's on a CPU), since graphs replayed for
 matching buffer addresses are the GPU path the CPU never takes.
 
@@ -28,11 +30,13 @@ from typing import Any
 
 import jax
 import jax.numpy as jnp
+import mujoco
 import numpy as np
 from common import host_metadata
 from engine_agreement import random_controls, rel_diff
 
 from sbnc.backends import MJXBackend, require_warp
+from sbnc.infra.diagnostics import mjx
 from sbnc.io.files import write_json
 from sbnc.tasks import get_task
 
@@ -80,7 +84,15 @@ def main(argv: list[str] | None = None) -> int:
         for mode in args.graph_modes
     }
     engines = {"mjx": MJXBackend(), **warps}
-    variants = {"plain": {}, "params": task.nominal_params()}
+    euler = get_task(args.task)
+    euler.mj_model.opt.integrator = mujoco.mjtIntegrator.mjINT_EULER
+    # Tasks are frozen; the MJX model must follow the edited MjModel (Warp's is built from it).
+    object.__setattr__(euler, "mjx_model", mjx.put_model(euler.mj_model))
+    variants = {
+        "plain": (task, {}),
+        "params": (task, task.nominal_params()),
+        "euler": (euler, {}),
+    }
     rows: list[dict[str, Any]] = []
 
     def record(row: dict[str, Any]) -> None:
@@ -89,17 +101,17 @@ def main(argv: list[str] | None = None) -> int:
         if args.json:
             write_json(args.json, dict(host_metadata(), command="warp_agreement", rows=rows))
 
-    def roll(engine: str, params: dict, ctrl: jax.Array) -> Any:
-        fn = jax.jit(lambda p, u: engines[engine].rollout(task, p, s0, u))
+    def roll(engine: str, params: dict, ctrl: jax.Array, on: Any = task) -> Any:
+        fn = jax.jit(lambda p, u: engines[engine].rollout(on, p, s0, u))
         return jax.block_until_ready(fn(params, ctrl))
 
     def cost(traj: Any) -> np.ndarray:
         return np.asarray(jax.vmap(task.trajectory_cost)(traj))
 
-    for variant, params in variants.items():
-        ref = roll("mjx", params, controls)
+    for variant, (on, params) in variants.items():
+        ref = roll("mjx", params, controls, on)
         for engine in warps:
-            warp = roll(engine, params, controls)
+            warp = roll(engine, params, controls, on)
             record(
                 dict(
                     variant=variant,
