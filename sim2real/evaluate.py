@@ -92,11 +92,13 @@ def draw_f_real(task, key, models: int, randomize: bool, ranges: Any = None):
     import jax
     import jax.numpy as jnp
 
+    from learning.heldout import draw_params
+
     if not randomize:
         return jax.tree.map(
             lambda a: jnp.broadcast_to(a, (models, *a.shape)), task.nominal_params()
         )
-    return jax.vmap(lambda k: task.randomize_params(k, ranges))(jax.random.split(key, models))
+    return draw_params(task, key, models, ranges)
 
 
 def evaluate(
@@ -224,14 +226,6 @@ def evaluate(
     return raw
 
 
-def iterations_to_reach(curve, target: float) -> int | None:
-    """1-based first iteration whose mean cost is <= ``target`` (None if never)."""
-    import numpy as np
-
-    hits = np.nonzero(np.asarray(curve) <= target)[0]
-    return int(hits[0]) + 1 if hits.size else None
-
-
 def summarise(raw: dict[str, Any]) -> list[dict[str, Any]]:
     """One row per policy: final cost (mean, 95% interval), iterations, closed loop.
 
@@ -244,21 +238,21 @@ def summarise(raw: dict[str, Any]) -> list[dict[str, Any]]:
     from learning.heldout import iterations_to_threshold
 
     curves = {k: np.asarray(v) for k, v in raw["curves_all"].items()}
-    target = float(curves["pi_SBPC"].mean(axis=0)[-1])
+    target = curves["pi_SBPC"].mean(axis=0)[-1:]
     per_run = curves["pi_SBPC"][:, -1]
     rows = []
     for name in POLICIES:
         final = np.asarray(raw["final_all"][name])
         half = 1.96 * final.std() / np.sqrt(final.size)
+        never = curves[name].shape[1] + 1
+        mean_curve = int(iterations_to_threshold(curves[name].mean(axis=0)[None], target)[0])
         median = float(np.median(iterations_to_threshold(curves[name], per_run)))
         row: dict[str, Any] = {
             "policy": name,
             "final_cost": float(final.mean()),
             "final_cost_ci95": float(half),
-            "iterations_to_pi_SBPC_final": iterations_to_reach(curves[name].mean(axis=0), target),
-            "median_run_iterations_to_pi_SBPC_final": (
-                None if median > curves[name].shape[1] else median
-            ),
+            "iterations_to_pi_SBPC_final": None if mean_curve == never else mean_curve,
+            "median_run_iterations_to_pi_SBPC_final": None if median > never - 1 else median,
         }
         loop = raw["closed_loop"].get(name)
         if loop:
