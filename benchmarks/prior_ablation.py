@@ -1,11 +1,15 @@
-"""The prior's ablation: nominal- against randomised-trained self-play, in and out of distribution.
+"""The prior's ablation: nominal-, randomised- and conditioned-trained self-play, in and out
+of distribution.
 
-For every training seed it runs self-play twice with one preset (``quick`` by default),
-once planning every state under the nominal f_sim and once under a draw per state from
-the published ranges (``randomize``), and evaluates each run's ``best.pt`` with the
-sim-to-real evaluation (open loop) on two f_real distributions:
+For every training seed it runs self-play with one preset (``quick`` by default) once per
+variant (``--variants``): ``nominal`` plans every state under the nominal f_sim,
+``randomised`` under a draw per state from the training ranges (``randomize``; the
+published ones unless ``--train-range`` changes them), and ``conditioned`` does the same
+with a prior that also reads each state's model (``conditioned``; in evaluation it reads
+f_real's). Each run's ``best.pt`` is evaluated with the sim-to-real evaluation (open loop)
+on two f_real distributions:
 
-- ``in``: the published ranges (what the randomised run trained on);
+- ``in``: the published ranges;
 - ``ood``: :data:`sbnc.tasks.crane.WIDE_RANDOMIZATION`, wider in payload mass, kp, the
   servos' kv, the cable's damping and the hoist's force.
 
@@ -41,10 +45,20 @@ from sim2real.evaluate import evaluate, summarise
 DISTRIBUTIONS = {"in": PUBLISHED_RANDOMIZATION, "ood": WIDE_RANDOMIZATION}
 """The f_real distributions of the evaluation."""
 
+VARIANTS = {
+    "nominal": {"randomize": False},
+    "randomised": {"randomize": True},
+    "conditioned": {"randomize": True, "conditioned": True},
+}
+"""The self-play settings each variant trains its prior with."""
 
-def train(name: str, randomize: bool, seed: int, args: argparse.Namespace) -> Path:
+
+def train(name: str, seed: int, args: argparse.Namespace) -> Path:
     """Self-play of ``args.preset`` (resumed where its folder has a run); its best.pt."""
-    config = preset(args.preset, randomize=randomize, seed=seed)
+    config = preset(args.preset, seed=seed, **VARIANTS[name])
+    config = dataclasses.replace(
+        config, randomization=argtypes.with_ranges(config.randomization, args.train_ranges)
+    )
     out = args.out / f"{name}-seed{seed}"
     SelfPlay(config, out, resume=True, progress=args.progress).run()
     return out / "checkpoints" / "best.pt"
@@ -118,6 +132,12 @@ def main() -> None:
         "--iterations", type=argtypes.positive_int, help="SBNC iterations (preset's)"
     )
     parser.add_argument("--checkpoint", type=checkpoint_item, action="append", default=[])
+    parser.add_argument(
+        "--variants", nargs="+", choices=sorted(VARIANTS), default=["nominal", "randomised"]
+    )
+    argtypes.add_range_flag(
+        parser, "--train-range", "train_ranges", "a training range of the randomised variants"
+    )
     parser.add_argument("--out", type=Path, default=Path("runs/prior_ablation"))
     parser.add_argument("--json", type=Path)
     parser.add_argument("--progress", action="store_true", help="show progress bars")
@@ -125,11 +145,12 @@ def main() -> None:
 
     priors = [(name, "-", Path(path)) for name, path in args.checkpoint]
     cells: list[dict] = []
-    result = {"meta": host_metadata(preset=args.preset), "cells": cells}
+    meta = host_metadata(preset=args.preset, train_ranges=args.train_ranges)
+    result = {"meta": meta, "cells": cells}
     for seed in args.train_seeds:
-        for name, randomize in (("nominal", False), ("randomised", True)):
+        for name in args.variants:
             start = time.perf_counter()
-            checkpoint = train(name, randomize, seed, args)
+            checkpoint = train(name, seed, args)
             print(
                 f"trained {name} (seed {seed}) in {time.perf_counter() - start:.0f} s", flush=True
             )

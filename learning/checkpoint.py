@@ -5,6 +5,9 @@ A checkpoint is one ``torch.save`` file holding a plain dictionary (read back wi
 
 - ``format``/``format_version``: identify the file as an sbnc prior checkpoint;
 - ``task``, ``state_dim``, ``num_knots``, ``nu``, ``hidden``: what the prior is for;
+- ``param_dim``: the length of the parameter vector a conditioned prior reads (0, or
+  absent in files written before priors could be conditioned, for a prior of the state
+  alone);
 - ``model``: the :class:`~learning.prior.PriorNet` state dict (weights, normalisation
   statistics, nominal plan and control bounds);
 - ``optimizer``: the Adam state dict (None for a prior saved outside training);
@@ -78,6 +81,7 @@ def make_checkpoint(
         "format_version": FORMAT_VERSION,
         "task": prior.task_name,
         "state_dim": net.state_dim,
+        "param_dim": net.param_dim,
         "num_knots": net.num_knots,
         "nu": net.nu,
         "hidden": list(net.hidden),
@@ -244,6 +248,7 @@ def check_compatible(checkpoint: dict[str, Any], path: str | Path, task: Task) -
         checkpoint["nu"],
         source=f"checkpoint {path}",
         error=CheckpointMismatchError,
+        param_dim=checkpoint.get("param_dim", 0),
     )
 
 
@@ -262,7 +267,11 @@ def prior_from_checkpoint(
             pass is not finite.
     """
     net = PriorNet(
-        checkpoint["state_dim"], checkpoint["num_knots"], checkpoint["nu"], checkpoint["hidden"]
+        checkpoint["state_dim"],
+        checkpoint["num_knots"],
+        checkpoint["nu"],
+        checkpoint["hidden"],
+        checkpoint.get("param_dim", 0),
     )
     try:
         net.load_state_dict(checkpoint["model"])

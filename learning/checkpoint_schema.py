@@ -55,7 +55,8 @@ def validate_checkpoint(checkpoint: Any, path: str | Path) -> None:
 
     Checks the format and version, that every required field is there with its type
     (task a name; state_dim, num_knots, nu positive integers; hidden positive widths;
-    iteration a non-negative integer; model a state dict), the optional fields' types,
+    iteration a non-negative integer; model a state dict), the optional fields' types
+    (``param_dim`` a non-negative integer, 0 when absent),
     the model's tensors against the stated sizes (:meth:`PriorNet.state_shapes
     <learning.prior.PriorNet.state_shapes>`) and their values (:func:`check_weights`),
     and that the optimiser state is finite.
@@ -106,6 +107,9 @@ def validate_checkpoint(checkpoint: Any, path: str | Path) -> None:
     for field in ("state_dim", "num_knots", "nu"):
         if not (_is_int(checkpoint[field]) and checkpoint[field] >= 1):
             raise wrong(field, "a positive integer")
+    param_dim = checkpoint.get("param_dim", 0)
+    if not (_is_int(param_dim) and param_dim >= 0):
+        raise wrong("param_dim", "a non-negative integer")
     hidden = checkpoint["hidden"]
     if not (isinstance(hidden, list | tuple) and all(_is_int(h) and h >= 1 for h in hidden)):
         raise wrong("hidden", "a list of positive layer widths")
@@ -126,11 +130,12 @@ def validate_checkpoint(checkpoint: Any, path: str | Path) -> None:
     if not isinstance(model, dict):
         raise wrong("model", "a state dict of tensors")
     expected = PriorNet.state_shapes(
-        checkpoint["state_dim"], checkpoint["num_knots"], checkpoint["nu"], hidden
+        checkpoint["state_dim"], checkpoint["num_knots"], checkpoint["nu"], hidden, param_dim
     )
     sizes = (
         f"state_dim {checkpoint['state_dim']}, num_knots {checkpoint['num_knots']}, "
         f"nu {checkpoint['nu']}, hidden {_short(list(hidden))}"
+        + (f", param_dim {param_dim}" if param_dim else "")
     )
     extra = sorted(str(k) for k in model if k not in expected)
     absent = [k for k in expected if k not in model]

@@ -44,6 +44,10 @@ class SelfPlayConfig:
         randomization: the crane's ranges for ``randomize`` (the published ones by
             default; their damping range scales a joint damping of 1e-4, so it changes
             nearly nothing); the other tasks' randomisations are fixed.
+        conditioned: the prior reads the model too: its input is the state vector followed
+            by the parameter vector each state was planned under (needs ``randomize``,
+            since under f_sim alone that vector never changes). In evaluation it reads
+            the evaluated model's parameters, as the planner plans with them.
         ood_randomization: the ranges of the out-of-distribution evaluation's f_real
             (one draw per held-out state), by default wider than the published ones in
             payload mass, kp, the servos' kv, the cable's damping and the hoist's force.
@@ -72,6 +76,7 @@ class SelfPlayConfig:
     backend: str | None = None
     randomize: bool = False
     randomization: CraneRandomization = PUBLISHED_RANDOMIZATION
+    conditioned: bool = False
     ood_randomization: CraneRandomization = WIDE_RANDOMIZATION
     ddp: bool = True
 
@@ -109,6 +114,11 @@ class SelfPlayConfig:
             raise ValueError(f"hidden must be positive layer widths, got {self.hidden!r}")
         if not (isinstance(self.seed, int) and self.seed >= 0):
             raise ValueError(f"seed must be an integer >= 0, got {self.seed!r}")
+        if self.conditioned and not self.randomize:
+            raise ValueError(
+                "a conditioned prior needs randomised self-play (randomize): under the "
+                "nominal model alone its parameter input never changes"
+            )
 
     def make_planner(self) -> Planner:
         """pi_SBPC: the planner tuned for the task, ``num_samples`` and ``noise_level`` if set."""

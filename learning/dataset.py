@@ -90,7 +90,7 @@ def plan_states(
         result = planner.plan(
             task,
             chunk,
-            warm_start(prior, task, chunk),
+            warm_start(prior, task, chunk, chunk_params),
             iterations=iterations,
             params_batch=chunk_params,
             backend=backend,
@@ -116,6 +116,9 @@ class Dataset(NamedTuple):
         costs: their cost-to-go J(s0, x), re-simulated alone, (N,).
         cost_history: the planner's best cost after each iteration, (N, T).
         val_mask: True for the samples held out for validation, (N,).
+        params: the parameter vector (``task.param_vector``) of the model each state
+            was planned under, (N, param_dim): f_sim's, or its own draw under
+            randomised self-play. A conditioned prior trains on ``[states, params]``.
     """
 
     states: np.ndarray
@@ -123,6 +126,7 @@ class Dataset(NamedTuple):
     costs: np.ndarray
     cost_history: np.ndarray
     val_mask: np.ndarray
+    params: np.ndarray
 
     @classmethod
     def concatenate(cls, datasets: list[Dataset]) -> Dataset:
@@ -147,9 +151,10 @@ def validation_mask(num: int, fraction: float, key: jax.Array) -> np.ndarray:
 def check_dataset(dataset: Dataset, where: str, task: Task | None = None) -> None:
     """Raise a one-line ``ValueError`` unless ``dataset`` is fit to train on.
 
-    Its arrays must agree on the number of samples, hold finite states and plans (a NaN
-    plan would silently poison the regression), a boolean split with samples on both
-    sides, and, given ``task``, the task's state and plan shapes.
+    Its arrays must agree on the number of samples, hold finite states, plans and
+    parameters (a NaN plan would silently poison the regression), a boolean split with
+    samples on both sides, and, given ``task``, the task's state, plan and parameter
+    shapes.
 
     Args:
         dataset: the samples.
@@ -159,10 +164,14 @@ def check_dataset(dataset: Dataset, where: str, task: Task | None = None) -> Non
     n = len(dataset.states)
     shapes = {name: np.shape(getattr(dataset, name)) for name in Dataset._fields}
     bad = [name for name, shape in shapes.items() if not shape or shape[0] != n]
-    if bad or dataset.states.ndim != 2 or dataset.plans.ndim != 3:
+    if bad or dataset.states.ndim != 2 or dataset.plans.ndim != 3 or dataset.params.ndim != 2:
         raise ValueError(f"{where}: inconsistent dataset arrays {shapes}")
     if task is not None:
-        want = {"states": (task.state_dim,), "plans": (task.num_knots, task.nu)}
+        want = {
+            "states": (task.state_dim,),
+            "plans": (task.num_knots, task.nu),
+            "params": (task.param_dim,),
+        }
         for name, tail in want.items():
             if shapes[name][1:] != tail:
                 raise ValueError(
@@ -171,7 +180,7 @@ def check_dataset(dataset: Dataset, where: str, task: Task | None = None) -> Non
                 )
     if dataset.val_mask.dtype != bool or dataset.val_mask.all() or not dataset.val_mask.any():
         raise ValueError(f"{where}: val_mask must be boolean with samples on both sides")
-    for name in ("states", "plans"):
+    for name in ("states", "plans", "params"):
         array = getattr(dataset, name)
         if not np.issubdtype(array.dtype, np.floating):
             raise ValueError(f"{where}: {name} are {array.dtype}, not floating point")
@@ -215,13 +224,29 @@ def load_dataset(path: str | Path, task: Task | None = None) -> tuple[Dataset, d
         ValueError: one line naming the file, if it is missing, damaged (a truncated
             file, say), lacks dataset fields or holds samples unfit to train on.
     """
+    names = (*Dataset._fields, "meta")
     try:
         with np.load(path, allow_pickle=False) as data:
-            arrays = {name: data[name] for name in (*Dataset._fields, "meta")}
-        meta = json.loads(str(arrays.pop("meta")))
-    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as err:
+            arrays = {name: data[name] for name in names if name in data.files}
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as err:
         reason = one_line(str(err)) or type(err).__name__
         raise ValueError(f"{path} is not a readable self-play dataset: {reason}") from None
+    missing = [name for name in names if name not in arrays]
+    if missing == ["params"]:
+        raise ValueError(
+            f"{path} was written by an earlier sbnc, whose datasets do not record the model "
+            "each state was planned under; start a new run"
+        )
+    if missing:
+        raise ValueError(
+            f"{path} is not a readable self-play dataset: it lacks {', '.join(missing)}"
+        )
+    try:
+        meta = json.loads(str(arrays.pop("meta")))
+    except ValueError as err:
+        raise ValueError(
+            f"{path} is not a readable self-play dataset: its meta is not JSON ({err})"
+        ) from None
     if not isinstance(meta, dict):
         raise ValueError(f"{path} is not a readable self-play dataset: its meta is not a mapping")
     dataset = Dataset(**arrays)

@@ -1,4 +1,5 @@
-"""The held-out evaluation of a self-play run, under f_sim and out of distribution.
+"""The held-out evaluation of a self-play run, under f_sim and out of distribution, and the
+run's other fixed draws (the PRNG streams, the prior's input normalisation).
 
 Every evaluation of a run uses the same held-out states and planner keys, all derived
 from the run's seed (:func:`stream_key`), so its metrics compare across iterations:
@@ -27,7 +28,7 @@ import numpy as np
 
 from learning.config import SelfPlayConfig
 from learning.dataset import Plans
-from learning.prior import Prior
+from learning.prior import Prior, param_vectors, prior_inputs, state_statistics, warm_start
 from sbnc.backends.base import Backend
 from sbnc.backends.rollout import open_loop_cost
 from sbnc.tasks import ModelParams, SimState, Task
@@ -55,6 +56,37 @@ def stream_seed(seed: int, iteration: int, purpose: int) -> int:
 def draw_params(task: Task, key: jax.Array, num: int, ranges: Any) -> ModelParams:
     """``num`` models drawn from ``ranges`` (the task's randomisation), batched."""
     return jax.vmap(lambda k: task.randomize_params(k, ranges))(jax.random.split(key, num))
+
+
+STATS_STATES = 4096
+"""Draws from rho that fix the prior's input normalisation at l = 0. rho does not change
+over the run, so the statistics are computed once rather than per dataset."""
+
+
+def input_statistics(
+    config: SelfPlayConfig, task: Task
+) -> tuple[tuple[np.ndarray, np.ndarray], np.ndarray]:
+    """The prior's input normalisation: draws from rho, and from the ranges if conditioned.
+
+    Drawn from the run's l = 0 streams (iteration 0 plans no dataset, so its PARAMS
+    stream is free for the models' draw).
+
+    Returns:
+        ``((mean, std), fixed)``: the statistics of :func:`~learning.prior.state_statistics`
+        and, per input, whether it is a parameter the ranges never vary (for
+        :meth:`~learning.prior.PriorNet.ignore_inputs`).
+    """
+    states = task.state_vector(
+        task.sample_initial_states(stream_key(config.seed, 0, STATS), STATS_STATES)
+    )
+    fixed = np.zeros(task.state_dim, bool)
+    params = None
+    if config.conditioned:
+        key = stream_key(config.seed, 0, PARAMS)
+        drawn = draw_params(task, key, STATS_STATES, config.randomization)
+        params = np.asarray(param_vectors(task, drawn, STATS_STATES))
+        fixed = np.concatenate([fixed, np.ptp(params, axis=0) == 0])
+    return state_statistics(prior_inputs(states, params)), fixed
 
 
 def iterations_to_threshold(cost_history: np.ndarray, threshold: np.ndarray) -> np.ndarray:
@@ -113,9 +145,11 @@ class HeldOut:
             ``(metrics, thresholds)``.
         """
         s0, metrics, measured = self.states, {}, {}
-        x = prior(self.task.state_vector(s0))
         key = stream_key(self.config.seed, 0, EVAL_PLAN)
         for group, params in zip(GROUPS, (None, self.ood_params), strict=True):
+            # A conditioned prior reads each group's models; one of the state alone
+            # gives both groups the same plans.
+            x = warm_start(prior, self.task, s0, params)
             prior_cost = np.asarray(
                 open_loop_cost(self.task, s0, x, backend=self.backend, params_batch=params)
             )

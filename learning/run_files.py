@@ -29,11 +29,13 @@ def check_resumable(
     """Raise CheckpointMismatchError unless ``config`` continues the stored run."""
     check_compatible(checkpoint, path, task)
     stored, now = checkpoint.get("config", {}), config.to_dict()
+    # A field newer than the stored run held its default there.
+    defaults = SelfPlayConfig().to_dict()
     # Neither the run's length nor how the prior is trained (DDP or not) defines the run.
     diffs = [
-        f"{k} {stored.get(k)!r} (checkpoint) vs {v!r} (now)"
+        f"{k} {stored.get(k, defaults[k])!r} (checkpoint) vs {v!r} (now)"
         for k, v in now.items()
-        if k not in ("learning_iterations", "ddp") and stored.get(k) != v
+        if k not in ("learning_iterations", "ddp") and stored.get(k, defaults[k]) != v
     ]
     if diffs:
         raise CheckpointMismatchError(

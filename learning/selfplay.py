@@ -51,14 +51,14 @@ from learning.heldout import (
     PLAN,
     SPLIT,
     STATES,
-    STATS,
     TRAIN,
     HeldOut,
     draw_params,
+    input_statistics,
     stream_key,
     stream_seed,
 )
-from learning.prior import Prior, state_statistics
+from learning.prior import Prior, param_vectors, prior_inputs
 from learning.run_files import (
     check_datasets,
     check_resumable,
@@ -73,10 +73,6 @@ from sbnc.infra.progress import bar as progress_bar
 from sbnc.io.files import write_json
 from sbnc.io.outputs import run_folder_lock
 from sbnc.tasks import ModelParams, SimState, get_task
-
-STATS_STATES = 4096
-"""Draws from rho that fix the prior's input normalisation at l = 0. rho does not change
-over the run, so the statistics are computed once rather than per dataset."""
 
 BEST_METRIC = "heldout/prior_cost"
 """The metric (lower is better) that picks ``best.pt``."""
@@ -215,14 +211,10 @@ class SelfPlay:
 
         cfg, task = self.config, self.task
         if self.resumed is None:
-            stats = state_statistics(
-                np.asarray(
-                    task.state_vector(
-                        task.sample_initial_states(stream_key(cfg.seed, 0, STATS), STATS_STATES)
-                    )
-                )
-            )
-            prior = Prior.zero(task, cfg.hidden, stream_seed(cfg.seed, 0, INIT), stats, self.device)
+            stats, fixed = input_statistics(cfg, task)
+            seed = stream_seed(cfg.seed, 0, INIT)
+            prior = Prior.zero(task, cfg.hidden, seed, stats, self.device, cfg.conditioned)
+            prior.net.ignore_inputs(fixed)
             optimizer = make_optimizer(prior.net, cfg.learning_rate)
             start = time.perf_counter()
             metrics, thresholds = self.heldout.evaluate(prior, None)
@@ -326,6 +318,7 @@ class SelfPlay:
             val_mask=validation_mask(
                 cfg.states_per_iteration, cfg.val_fraction, stream_key(cfg.seed, iteration, SPLIT)
             ),
+            params=np.asarray(param_vectors(task, params, cfg.states_per_iteration)),
         )
         meta = {
             "task": task.name,
@@ -342,6 +335,7 @@ class SelfPlay:
         start = time.perf_counter()
         data = self._training_set(iteration)
         train, val = ~data.val_mask, data.val_mask
+        inputs = prior_inputs(data.states, data.params if cfg.conditioned else None)
         stride = (iteration - 1) * cfg.max_epochs
 
         def on_epoch(epoch: int, train_loss: float, val_loss: float) -> None:
@@ -351,8 +345,8 @@ class SelfPlay:
         result = fit(
             prior.net,
             optimizer,
-            (data.states[train], data.plans[train]),
-            (data.states[val], data.plans[val]),
+            (inputs[train], data.plans[train]),
+            (inputs[val], data.plans[val]),
             torch.Generator().manual_seed(stream_seed(cfg.seed, iteration, TRAIN)),
             max_epochs=cfg.max_epochs,
             batch_size=cfg.train_batch_size,

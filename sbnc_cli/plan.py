@@ -189,10 +189,11 @@ class Plan(Command[PlanSetup]):
         key = jax.random.PRNGKey(args.seed)
         x0 = None
         if args.prior:
-            from learning import load_prior
+            from learning import load_prior, warm_start
 
             prior = load_prior(args.prior, task)
-            x0 = prior(task.state_vector(task.initial_state())[None])[0]
+            s0 = jax.tree.map(lambda a: a[None], task.initial_state())
+            x0 = warm_start(prior, task, s0)[0]
         payload: dict[str, Any] = {
             "task": args.task,
             "planner": args.planner,

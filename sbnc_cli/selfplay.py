@@ -136,6 +136,14 @@ class SelfPlay(Command["SelfPlayConfig"]):
             "draw from the ranges (--range), or under the nominal model (default: the "
             "preset's; quick randomises, paper does not)",
         )
+        parser.add_argument(
+            "--conditioned",
+            action=argparse.BooleanOptionalAction,
+            default=None,
+            help="give the prior the model's parameters as input, next to the state: each "
+            "dataset state's own draw in training, the evaluated f_real in evaluation "
+            "(needs --randomize; default: the preset's, off)",
+        )
         add_range_flag(
             parser,
             "--range",
@@ -190,6 +198,7 @@ class SelfPlay(Command["SelfPlayConfig"]):
         return replace(
             config,
             randomize=config.randomize if args.randomize is None else args.randomize,
+            conditioned=config.conditioned if args.conditioned is None else args.conditioned,
             randomization=with_ranges(config.randomization, args.ranges),
             ood_randomization=with_ranges(config.ood_randomization, args.ood_ranges),
         )
@@ -205,9 +214,10 @@ class SelfPlay(Command["SelfPlayConfig"]):
         task = get_task(config.task)
         planner = config.make_planner()
         steps = config.planner_iterations
-        # A dataset row: the state, the plan, its cost, its cost history; with aggregation
-        # the last iteration trains on every dataset at once (and PyTorch holds a copy).
-        row = (task.state_dim + task.num_knots * task.nu + 1 + steps) * FLOAT
+        # A dataset row: the state, its model, the plan, its cost, its cost history; with
+        # aggregation the last iteration trains on every dataset at once (and PyTorch holds
+        # a copy).
+        row = (task.state_dim + task.param_dim + task.num_knots * task.nu + 1 + steps) * FLOAT
         sets = config.learning_iterations if config.aggregate else 1
         states = max(config.states_per_iteration, config.eval_states)
         datasets = Footprint(

@@ -1,10 +1,13 @@
 """Sim-to-real evaluation (Fig. 6): pi_LM vs pi_SBPC vs pi_SBPC+LM on f_real.
 
 f_sim is the nominal model; f_real is a seeded set of M models drawn with the task's
-domain randomisation. The prior was trained under f_sim only. Each policy is run from
-held-out initial states under every f_real model (a batch of M x S runs):
+domain randomisation. The prior was trained under f_sim (nominal or randomised). Each
+policy is run from held-out initial states under every f_real model (a batch of M x S
+runs):
 
-- pi_LM: the prior's sequence, rolled out open loop on f_real (a flat curve);
+- pi_LM: the prior's sequence, rolled out open loop on f_real (a flat curve); a prior
+  conditioned on the model reads the run's f_real parameters, the same system
+  identification pi_SBPC plans with;
 - pi_SBPC: SBNC from the nominal (zero-prior) plan, its rollouts on f_real (the paper
   assumes runtime system identification);
 - pi_SBPC+LM: SBNC warm-started from the prior, its rollouts on f_real.
@@ -152,7 +155,8 @@ def evaluate(
     bar = progress_bar(
         total=3 + (3 if config.mpc_steps else 0), desc="sim2real", disable=not progress
     )
-    x_lm = warm_start(prior, task, observed)
+    # A conditioned prior reads each run's f_real, the model pi_SBPC plans with.
+    x_lm = warm_start(prior, task, observed, params)
     # Costs are always measured from the true state under f_real.
     lm_cost = np.asarray(open_loop_cost(task, s0, x_lm, backend, params))
     curves = {"pi_LM": np.repeat(lm_cost[:, None], config.iterations, axis=1)}
@@ -199,7 +203,7 @@ def evaluate(
 
         def prior_plan(t: int, seen, shifted):
             del t, shifted
-            return warm_start(prior, task, seen)
+            return warm_start(prior, task, seen, params)
 
         for name, iters in budgets.items():
             # pi_LM acts on the prior's plan alone; pi_SBPC+LM replans from it each step;

@@ -352,6 +352,7 @@ def test_a_dataset_with_nan_plans_is_never_written(tmp_path):
         costs=np.zeros(n, np.float32),
         cost_history=np.zeros((n, 5), np.float32),
         val_mask=np.array([True, False, False, False]),
+        params=np.zeros((n, 3), np.float32),
     )
     with pytest.raises(ValueError, match="4 of 4 samples have non-finite plans"):
         save_dataset(tmp_path / "d.npz", dataset, {})
@@ -392,10 +393,10 @@ def _spy_on_planned_params(monkeypatch, num_states: int) -> list:
     return seen
 
 
-def test_randomised_selfplay_plans_each_state_under_its_own_draw_and_resumes(
+def test_randomised_conditioned_selfplay_plans_each_state_under_its_own_draw_and_resumes(
     full_run, tmp_path, monkeypatch
 ):
-    randomised = dataclasses.replace(TINY, randomize=True)
+    randomised = dataclasses.replace(TINY, randomize=True, conditioned=True)
     # The datasets' states outnumber the held-out ones, which tells the calls apart.
     assert TINY.states_per_iteration != TINY.eval_states
     seen = _spy_on_planned_params(monkeypatch, TINY.states_per_iteration)
@@ -408,8 +409,18 @@ def test_randomised_selfplay_plans_each_state_under_its_own_draw_and_resumes(
         assert len(np.unique(damping)) == TINY.states_per_iteration
     assert not np.array_equal(seen[0]["dof_damping"], seen[1]["dof_damping"])
     nominal_plans = load_dataset(full_run[0] / "datasets" / "dataset_001.npz")[0].plans
-    randomised_plans = load_dataset(full / "datasets" / "dataset_001.npz")[0].plans
-    assert not np.array_equal(nominal_plans, randomised_plans)
+    dataset = load_dataset(full / "datasets" / "dataset_001.npz")[0]
+    assert not np.array_equal(nominal_plans, dataset.plans)
+    # Each dataset records the model of each state, which the conditioned prior reads.
+    task = get_task("pendulum")
+    np.testing.assert_array_equal(dataset.params, np.asarray(jax.vmap(task.param_vector)(seen[0])))
+    prior = load_prior(full / "checkpoints" / "latest.pt", task)
+    assert prior.param_dim == task.param_dim
+    s0 = task.sample_initial_states(jax.random.PRNGKey(0), 4)
+    first, second = (
+        warm_start(prior, task, s0, jax.tree.map(lambda a: a[:4], draws)) for draws in seen
+    )
+    assert not np.array_equal(np.asarray(first), np.asarray(second))
 
     # Killed after one iteration and resumed: bit for bit the uninterrupted run.
     killed = tmp_path / "killed"
@@ -421,6 +432,9 @@ def test_randomised_selfplay_plans_each_state_under_its_own_draw_and_resumes(
     assert untimed(resumed["history"]) == untimed(result["history"])
     with pytest.raises(CheckpointMismatchError, match="randomize True"):
         SelfPlay(TINY, killed, resume=True, progress=False)
+    unconditioned = dataclasses.replace(randomised, conditioned=False)
+    with pytest.raises(CheckpointMismatchError, match="conditioned True"):
+        SelfPlay(unconditioned, killed, resume=True, progress=False)
 
 
 def test_iterations_to_threshold_counts_from_one_and_marks_misses():

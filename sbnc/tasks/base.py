@@ -273,6 +273,25 @@ class Task(metaclass=_FrozenAfterInit):
             for name in self.randomized_fields
         }
 
+    @property
+    def param_dim(self) -> int:
+        """Length of :meth:`param_vector`: every entry of ``randomized_fields``."""
+        return sum(int(np.size(getattr(self.mj_model, name))) for name in self.randomized_fields)
+
+    def param_vector(self, params: ModelParams) -> Array:
+        """One parameter set as a flat vector (``randomized_fields`` in order, flattened).
+
+        What a prior conditioned on the model reads; vmap it for a batch of sets.
+
+        Args:
+            params: arrays shaped as ``nominal_params()``'s.
+
+        Returns:
+            (param_dim,) float32.
+        """
+        parts = [jnp.ravel(params[name]) for name in self.randomized_fields]
+        return jnp.concatenate(parts).astype(jnp.float32) if parts else jnp.zeros(0, jnp.float32)
+
     def randomize_params(self, key: Array, ranges: Any = None) -> ModelParams:
         """Draw one randomised parameter set (f_real); the nominal task has none.
 
