@@ -11,7 +11,7 @@ on two f_real distributions:
 
 - ``in``: the published ranges;
 - ``ood``: :data:`sbnc.tasks.crane.WIDE_RANDOMIZATION`, wider in payload mass, kp, the
-  servos' kv, the cable's damping and the hoist's force.
+  servos' kv, the cable's damping and the hoist's force (``--ood-range`` changes it).
 
 ``--checkpoint NAME=PATH`` adds a prior trained elsewhere (e.g. the shipped one). Each
 evaluation reports the three policies' final costs (the returned plans, re-simulated
@@ -138,6 +138,10 @@ def main() -> None:
     argtypes.add_range_flag(
         parser, "--train-range", "train_ranges", "a training range of the randomised variants"
     )
+    argtypes.add_range_flag(parser, "--ood-range", "ood_ranges", "a range of the ood f_real")
+    parser.add_argument(
+        "--where", nargs="+", choices=sorted(DISTRIBUTIONS), default=sorted(DISTRIBUTIONS)
+    )
     parser.add_argument("--out", type=Path, default=Path("runs/prior_ablation"))
     parser.add_argument("--json", type=Path)
     parser.add_argument("--progress", action="store_true", help="show progress bars")
@@ -145,7 +149,15 @@ def main() -> None:
 
     priors = [(name, "-", Path(path)) for name, path in args.checkpoint]
     cells: list[dict] = []
-    meta = host_metadata(preset=args.preset, train_ranges=args.train_ranges)
+    distributions = {
+        "in": DISTRIBUTIONS["in"],
+        "ood": argtypes.with_ranges(DISTRIBUTIONS["ood"], args.ood_ranges),
+    }
+    meta = host_metadata(
+        preset=args.preset,
+        train_ranges=args.train_ranges,
+        ood=dataclasses.asdict(distributions["ood"]),
+    )
     result = {"meta": meta, "cells": cells}
     for seed in args.train_seeds:
         for name in args.variants:
@@ -156,7 +168,8 @@ def main() -> None:
             )
             priors.append((name, seed, checkpoint))
     for name, seed, checkpoint in priors:
-        for where, ranges in DISTRIBUTIONS.items():
+        for where in args.where:
+            ranges = distributions[where]
             for eval_seed in args.eval_seeds:
                 cell = evaluate_prior(checkpoint, ranges, eval_seed, args)
                 cells.append(

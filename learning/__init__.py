@@ -7,6 +7,10 @@ Warm-start any planner from a trained prior::
     prior = load_prior("checkpoints/crane_prior.pt", task)
     result = planner.plan(task, s0, warm_start(prior, task, s0), key, iterations)
 
+A prior conditioned on the model (``sbnc selfplay --conditioned``) also reads the
+parameters of the model each state is planned under, ``warm_start(prior, task, s0,
+params)``; without ``params`` it reads f_sim's.
+
 Names are imported on first use, so importing ``learning`` loads neither PyTorch nor JAX
 and changes no global state.
 """

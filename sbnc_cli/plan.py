@@ -79,7 +79,8 @@ class Plan(Command[PlanSetup]):
             "--prior",
             type=nonempty_path,
             default=None,
-            help="warm-start from a prior checkpoint, e.g. checkpoints/crane_prior.pt",
+            help="warm-start from a prior checkpoint, e.g. checkpoints/crane_prior.pt (a prior "
+            "conditioned on the model reads the nominal model's parameters)",
         )
         parser.add_argument(
             "--mode",

@@ -61,7 +61,8 @@ class Sim2Real(Command["Sim2RealConfig"]):
             "--checkpoint",
             type=nonempty_path,
             default=None,
-            help="prior checkpoint (its task is used)",
+            help="prior checkpoint (its task is used); a prior conditioned on the model reads "
+            "each run's f_real parameters, as pi_SBPC plans with them",
         )
         parser.add_argument("--models", type=positive_int, default=None, help="M f_real models")
         parser.add_argument("--states", type=positive_int, default=None, help="S held-out states")

@@ -210,3 +210,26 @@ def test_resuming_a_run_stored_before_a_config_field_existed_reads_its_default(t
             pendulum,
             dataclasses.replace(config, conditioned=True),
         )
+
+
+def test_the_shipped_conditioned_prior_plans_for_the_model_it_is_given():
+    crane = get_task("crane")
+    prior = load_prior("checkpoints/crane_prior_conditioned.pt", crane)
+    checkpoint = read_checkpoint("checkpoints/crane_prior_conditioned.pt")
+    assert prior.param_dim == crane.param_dim and checkpoint["config"]["conditioned"]
+    assert checkpoint["config"]["randomization"]["kv"] == [0.5, 2.0]
+    s0 = crane.sample_initial_states(jax.random.PRNGKey(3), 8)
+    light, heavy = (
+        warm_start(
+            prior,
+            crane,
+            s0,
+            draws(crane, 8, ranges=dataclasses.replace(WIDE_RANDOMIZATION, payload_mass=(m, m))),
+        )
+        for m in (0.3, 2.8)
+    )
+    x0 = np.asarray(warm_start(prior, crane, s0))
+    assert np.isfinite(x0).all() and not np.array_equal(np.asarray(light), np.asarray(heavy))
+    # Its plans stay within the control bounds whatever the model.
+    lo, hi = np.asarray(crane.u_min), np.asarray(crane.u_max)
+    assert np.all((np.asarray(heavy) >= lo) & (np.asarray(heavy) <= hi))
