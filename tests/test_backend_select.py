@@ -110,10 +110,12 @@ def test_bucket():
     assert [bucket(n) for n in (1, 129, 128, 65, 1025, 1000)] == [1, 128, 128, 64, 1024, 1024]
 
 
-def test_time_rollouts_runs_both_candidates(task):
-    # The real timer, on a tiny shape, for both engines (the accelerator path's code).
+def test_time_rollouts_runs_both_candidates():
+    # The real timer, on a tiny shape, for both engines (the accelerator path's code); the
+    # pendulum, since compiling the crane's MJX rollout alone takes most of half a minute.
+    pendulum = get_task("pendulum")
     for name in ("mjx", "c"):
-        assert time_rollouts(get_backend(name), task, 2, 3) > 0
+        assert time_rollouts(get_backend(name), pendulum, 2, 3) > 0
 
 
 def test_cli_prints_the_choice(capsys):
