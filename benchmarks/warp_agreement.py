@@ -6,8 +6,9 @@ on MuJoCo Warp, through ``MJXBackend.rollout``, in variants that separate the su
 - ``plain``: the task's model as is (``params={}``), one batch of sequences;
 - ``params``: the task's nominal parameters written back into the model (``model.replace``),
   as every planner does;
-- ``euler``: the model under the Euler integrator, where MJX, Warp and the C engine integrate
-  the same equations (on the CPU they agree to 1e-5): a gap here is not the integrator's;
+- ``euler`` (the crane): :class:`~sbnc.tasks.crane.EulerCrane`, where MJX, Warp and the C
+  engine integrate the same equations (on the CPU they agree to 1e-5): a gap here is not the
+  integrator's;
 - ``alone``: each sequence rolled out in a batch of one, against its row in the batch.
 
 The first three run once per Warp graph mode of ``--graph-modes`` (``default`` is MJX's
@@ -30,15 +31,14 @@ from typing import Any
 
 import jax
 import jax.numpy as jnp
-import mujoco
 import numpy as np
 from common import host_metadata
 from engine_agreement import random_controls, rel_diff
 
 from sbnc.backends import MJXBackend, require_warp
-from sbnc.infra.diagnostics import mjx
 from sbnc.io.files import write_json
 from sbnc.tasks import get_task
+from sbnc.tasks.crane import EulerCrane
 
 FIELDS = ("qpos", "qvel", "sensordata")
 THRESHOLD = 1e-3
@@ -84,15 +84,9 @@ def main(argv: list[str] | None = None) -> int:
         for mode in args.graph_modes
     }
     engines = {"mjx": MJXBackend(), **warps}
-    euler = get_task(args.task)
-    euler.mj_model.opt.integrator = mujoco.mjtIntegrator.mjINT_EULER
-    # Tasks are frozen; the MJX model must follow the edited MjModel (Warp's is built from it).
-    object.__setattr__(euler, "mjx_model", mjx.put_model(euler.mj_model))
-    variants = {
-        "plain": (task, {}),
-        "params": (task, task.nominal_params()),
-        "euler": (euler, {}),
-    }
+    variants = {"plain": (task, {}), "params": (task, task.nominal_params())}
+    if args.task == "crane":
+        variants["euler"] = (EulerCrane(), {})
     rows: list[dict[str, Any]] = []
 
     def record(row: dict[str, Any]) -> None:

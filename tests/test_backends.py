@@ -35,26 +35,13 @@ from sbnc.backends import (
     get_backend,
 )
 from sbnc.backends import c as c_backend
-from sbnc.infra.diagnostics import mjx
 from sbnc.planners.mppi import MPPI
 from sbnc.tasks import SimState, TaskProtocol, get_task
-from sbnc.tasks.crane import Crane
+from sbnc.tasks.crane import Crane, EulerCrane
 
 C = CBackend()
 MJX = MJXBackend()
 PLANNER = MPPI(num_samples=16, noise_level=0.3)
-
-
-class EulerCrane(Crane):
-    """The crane with its model integrated by Euler (see the module docstring).
-
-    Tasks are immutable once built, so the model is changed in the constructor.
-    """
-
-    def __init__(self, **kwargs) -> None:
-        super().__init__(**kwargs)
-        self.mj_model.opt.integrator = mujoco.mjtIntegrator.mjINT_EULER
-        self.mjx_model = mjx.put_model(self.mj_model)
 
 
 @pytest.fixture(scope="module")

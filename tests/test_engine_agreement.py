@@ -16,6 +16,7 @@ import pytest
 from sbnc.backends import CBackend, MJXBackend
 from sbnc.infra.diagnostics import mjx
 from sbnc.tasks import get_task
+from sbnc.tasks.crane import EulerCrane
 
 
 def _controls(task, sigma: float, num: int, seed: int = 0) -> jax.Array:
@@ -33,21 +34,11 @@ def _rel(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.abs(np.asarray(a, np.float64) - b) / np.maximum(np.abs(b), 1e-12)
 
 
-def _euler_crane():
-    # Under implicitfast the C engine keeps only the velocity derivatives within one
-    # kinematic tree, so the cable tendon joining boom and payload integrates unlike MJX
-    # (costs differ by 1-10%); under Euler both integrate the same equations.
-    task = get_task("crane")
-    task.mj_model.opt.integrator = mujoco.mjtIntegrator.mjINT_EULER
-    object.__setattr__(task, "mjx_model", mjx.put_model(task.mj_model))
-    return task
-
-
 @pytest.mark.parametrize(
     ("name", "tol"), [("pendulum", 1e-4), ("point_mass", 1e-4), ("crane", 1e-3)]
 )
 def test_contact_free_tasks_agree_over_a_plan(name: str, tol: float) -> None:
-    task = _euler_crane() if name == "crane" else get_task(name)
+    task = EulerCrane() if name == "crane" else get_task(name)
     controls = _controls(task, 0.3, 8)
     mjx_cost = _costs(task, MJXBackend(), controls)
     c_cost = _costs(task, CBackend(threads=1), controls)
@@ -61,7 +52,7 @@ def test_warp_simulates_the_crane_as_mjx_does() -> None:
 
     if not mjx_warp.WARP_INSTALLED:
         pytest.skip("warp-lang is not installed")
-    task = _euler_crane()
+    task = EulerCrane()
     controls = _controls(task, 0.3, 8)
     warp = jax.jit(
         lambda u: MJXBackend(name="warp", impl="warp").rollout(

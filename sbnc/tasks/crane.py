@@ -10,6 +10,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
+from sbnc.infra.diagnostics import mjx
 from sbnc.tasks.base import Array, ModelParams, SimState, Task
 from sbnc.tasks.geometry import quat_mul, quat_to_mat, rotate
 
@@ -381,3 +382,19 @@ class Crane(Task):
             .at[hoist]
             .multiply(_uniform(k_force, r.hoist_force)),
         }
+
+
+class EulerCrane(Crane):
+    """The crane integrated by Euler, for checks of one engine against another.
+
+    Under the task's implicitfast, each engine treats the velocity derivatives of the cable
+    tendon, which joins the boom's and the payload's kinematic trees, its own way, so costs
+    differ by a few percent between MJX, Warp and the C engine; under Euler all three
+    integrate the same equations. Not a task of its own (it names none): build it directly.
+    """
+
+    def __init__(self, num_knots: int = 8, steps_per_knot: int = 20) -> None:
+        super().__init__(num_knots, steps_per_knot)
+        self.mj_model.opt.integrator = mujoco.mjtIntegrator.mjINT_EULER
+        # The MJX model follows the edited MjModel (Warp's is built from the MjModel).
+        self.mjx_model = mjx.put_model(self.mj_model)
