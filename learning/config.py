@@ -134,23 +134,38 @@ class SelfPlayConfig:
         return json.loads(json.dumps(dataclasses.asdict(self)))
 
 
+# Two CPU cores, well under 10 minutes end to end on the crane: few samples and states.
+# Planned under randomised f_sim, with 30 iterations per state and a 128 x 128 MLP trained
+# with a long patience, its prior brings pi_SBPC+LM below pi_SBPC in the quick sim-to-real
+# evaluation, reaching pi_SBPC's final cost in half the iterations.
+_QUICK = SelfPlayConfig(
+    num_samples=16,
+    planner_iterations=30,
+    learning_iterations=4,
+    states_per_iteration=128,
+    batch_size=32,
+    eval_states=16,
+    hidden=(128, 128),
+    max_epochs=600,
+    train_batch_size=32,
+    patience=150,
+    randomize=True,
+)
+
 PRESETS: dict[str, SelfPlayConfig] = {
-    # Two CPU cores, well under 10 minutes end to end on the crane: few samples and states.
-    # Planned under randomised f_sim, with 30 iterations per state and a 128 x 128 MLP
-    # trained with a long patience, its prior brings pi_SBPC+LM below pi_SBPC in the quick
-    # sim-to-real evaluation, reaching pi_SBPC's final cost in half the iterations.
-    "quick": SelfPlayConfig(
-        num_samples=16,
-        planner_iterations=30,
-        learning_iterations=4,
-        states_per_iteration=128,
-        batch_size=32,
-        eval_states=16,
-        hidden=(128, 128),
-        max_epochs=600,
-        train_batch_size=32,
-        patience=150,
-        randomize=True,
+    "quick": _QUICK,
+    # Two CPU cores, about 15 minutes: quick with the quick evaluation's own search for the
+    # dataset plans (N = 32, T = 40) and 5 x 384 states, conditioned on the model and planned
+    # over the wide ranges, so that outside the published ranges the prior alone is close to
+    # pi_SBPC (checkpoints/crane_prior_conditioned.pt is this run, seed 0).
+    "robust": dataclasses.replace(
+        _QUICK,
+        num_samples=32,
+        planner_iterations=40,
+        learning_iterations=5,
+        states_per_iteration=384,
+        randomization=WIDE_RANDOMIZATION,
+        conditioned=True,
     ),
     # One GPU, minutes end to end (docs/results.md): 100 SBNC steps of N = 64 per state,
     # 1024 states per learning iteration (aggregated), N_l = 5.

@@ -65,7 +65,8 @@ class SelfPlay(Command["SelfPlayConfig"]):
             "--preset",
             default="quick",
             choices=tuple(PRESETS),
-            help="quick: 2 CPU cores, < 10 min; paper: one GPU, N_D = 1024, N_l = 5",
+            help="quick: 2 CPU cores, < 10 min; robust: 2 CPU cores, ~15 min, a prior "
+            "conditioned on the model over the wide ranges; paper: one GPU, N_D = 1024, N_l = 5",
         )
         parser.add_argument(
             "--out",
@@ -134,7 +135,7 @@ class SelfPlay(Command["SelfPlayConfig"]):
             default=None,
             help="plan the self-play data under randomised f_sim, each state under its own "
             "draw from the ranges (--range), or under the nominal model (default: the "
-            "preset's; quick randomises, paper does not)",
+            "preset's; quick and robust randomise, paper does not)",
         )
         parser.add_argument(
             "--conditioned",
@@ -142,13 +143,14 @@ class SelfPlay(Command["SelfPlayConfig"]):
             default=None,
             help="give the prior the model's parameters as input, next to the state: each "
             "dataset state's own draw in training, the evaluated f_real in evaluation "
-            "(needs --randomize; default: the preset's, off)",
+            "(needs --randomize; default: the preset's, on only in robust)",
         )
         add_range_flag(
             parser,
             "--range",
             "ranges",
-            RANGE_HELP + " (the self-play data's f_sim, with --randomize)",
+            RANGE_HELP + " (the self-play data's f_sim, with --randomize; the robust preset "
+            "starts from the wide ranges instead)",
         )
         add_range_flag(
             parser,

@@ -216,8 +216,9 @@ def test_the_shipped_conditioned_prior_plans_for_the_model_it_is_given():
     crane = get_task("crane")
     prior = load_prior("checkpoints/crane_prior_conditioned.pt", crane)
     checkpoint = read_checkpoint("checkpoints/crane_prior_conditioned.pt")
-    assert prior.param_dim == crane.param_dim and checkpoint["config"]["conditioned"]
-    assert checkpoint["config"]["randomization"]["kv"] == [0.5, 2.0]
+    assert prior.param_dim == crane.param_dim
+    # Its provenance: the robust preset's run, seed 0, as checkpoints/README.md says.
+    assert checkpoint["config"] == preset("robust", seed=0).to_dict()
     s0 = crane.sample_initial_states(jax.random.PRNGKey(3), 8)
     light, heavy = (
         warm_start(

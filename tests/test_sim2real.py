@@ -268,6 +268,11 @@ def test_ranges_from_the_command_line_reach_both_configs(checkpoint):
         assert SELFPLAY.config(args).randomize == config.randomize, name
     args = parser.parse_args(["selfplay", "--out", "r", "--preset", "quick", "--no-randomize"])
     assert not SELFPLAY.config(args).randomize
+    # The robust preset starts from the wide ranges; --range edits one field of them.
+    args = parser.parse_args(["selfplay", "--out", "r", "--preset", "robust", "--range", "kv=1,3"])
+    config = SELFPLAY.config(args)
+    assert config.conditioned and config.randomize
+    assert config.randomization.kv == (1.0, 3.0) and config.randomization.hoist_force == (0.5, 1.0)
 
 
 def test_a_folder_given_as_checkpoint_is_named_as_one(tmp_path, capsys, no_evaluation):
