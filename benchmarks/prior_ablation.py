@@ -46,11 +46,12 @@ DISTRIBUTIONS = {"in": PUBLISHED_RANDOMIZATION, "ood": WIDE_RANDOMIZATION}
 """The f_real distributions of the evaluation."""
 
 VARIANTS = {
-    "nominal": {"randomize": False},
-    "randomised": {"randomize": True},
+    "nominal": {"randomize": False, "conditioned": False},
+    "randomised": {"randomize": True, "conditioned": False},
     "conditioned": {"randomize": True, "conditioned": True},
 }
-"""The self-play settings each variant trains its prior with."""
+"""The self-play settings each variant trains its prior with; both are named, since a preset
+(``robust``) may itself be conditioned."""
 
 
 def train(name: str, seed: int, args: argparse.Namespace) -> Path:
