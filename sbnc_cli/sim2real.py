@@ -20,6 +20,7 @@ _FLAGS = (
     "states",
     "iterations",
     "samples",
+    "planner",
     "mpc_steps",
     "mpc_iterations",
     "seed",
@@ -40,6 +41,7 @@ class Sim2Real(Command["Sim2RealConfig"]):
 
     def add_arguments(self, parser: argparse.ArgumentParser) -> None:
         from sbnc.backends import BACKEND_HELP, BACKEND_NAMES
+        from sbnc.planners import PLANNER_NAMES
         from sbnc_cli.argtypes import (
             RANGE_HELP,
             SEED_HELP,
@@ -68,6 +70,13 @@ class Sim2Real(Command["Sim2RealConfig"]):
         parser.add_argument("--states", type=positive_int, default=None, help="S held-out states")
         parser.add_argument("--iterations", type=positive_int, default=None, help="SBNC iterations")
         parser.add_argument("--samples", type=positive_int, default=None, help="SBNC samples N")
+        parser.add_argument(
+            "--planner",
+            choices=PLANNER_NAMES,
+            default=None,
+            help="the planner of pi_SBPC and pi_SBPC+LM, with the task's tuned settings "
+            "(sbnc; sbnc-paper is Alg. 1 as printed)",
+        )
         parser.add_argument(
             "--mpc-steps", type=non_negative_int, default=None, help="closed-loop steps (0: none)"
         )

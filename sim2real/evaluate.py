@@ -41,7 +41,10 @@ class Sim2RealConfig:
         models: M, f_real draws.
         states: S, held-out initial states from rho.
         iterations: SBNC iterations of the open-loop (planning) evaluation.
-        samples: N of SBNC (None: the task's tuned value).
+        samples: N of the planner (None: the task's tuned value).
+        planner: pi_SBPC's planner, with the task's tuned settings: ``"sbnc"`` (the tuned
+            SBNC) or any other name of :data:`sbnc.planners.PLANNER_NAMES`, e.g.
+            ``"sbnc-paper"`` for Alg. 1 as printed.
         randomize: draw f_real with the task's randomisation; False makes f_real = f_sim.
         state_noise: add the task's state-estimate noise to what the policies observe.
         randomization: the crane's ranges of f_real and its estimate noise's std (the
@@ -58,6 +61,7 @@ class Sim2RealConfig:
     states: int = 16
     iterations: int = 100
     samples: int | None = None
+    planner: str = "sbnc"
     randomize: bool = True
     state_noise: bool = False
     randomization: CraneRandomization = PUBLISHED_RANDOMIZATION
@@ -73,11 +77,11 @@ class Sim2RealConfig:
         return read_checkpoint(self.checkpoint)["task"]
 
     def make_planner(self, task: str) -> Planner:
-        """The SBNC planner the evaluation runs on ``task``: N = ``samples`` if set."""
+        """pi_SBPC's planner on ``task``: N = ``samples`` if set."""
         from sbnc.planners import make_planner
 
         fields = {} if self.samples is None else {"num_samples": self.samples}
-        return make_planner("sbnc", task, **fields)
+        return make_planner(self.planner, task, **fields)
 
 
 PRESETS: dict[str, Sim2RealConfig] = {
@@ -292,7 +296,8 @@ def write_outputs(
     write_csv(csv_path, rows, fields)
     md = [
         f"Sim-to-real on {raw['task']}: {cfg['models']} f_real models x {cfg['states']} "
-        f"held-out states, {cfg['iterations']} SBNC iterations (open loop); closed loop "
+        f"held-out states, {cfg['iterations']} iterations of {raw['planner']['planner']} "
+        f"(open loop); closed loop "
         f"{cfg['mpc_steps']} control steps x {cfg['mpc_iterations']} iterations per replan.",
         "",
         "| policy | final cost (95% CI) | iterations to π_SBPC's final cost (mean curve) | "

@@ -77,6 +77,8 @@ def test_sim2real_quick_path_writes_every_file(checkpoint, tmp_path, capsys):
         assert key in data
     assert data["complete"] is True
     assert data["engine"] == "c"  # auto on a CPU-only machine
+    assert data["planner"]["planner"] == "sbnc"
+    assert "5 iterations of sbnc (open loop)" in (out / "sim2real.md").read_text()
     lm = np.asarray(data["curves_all"]["pi_LM"])
     assert lm.shape == (4, 5)
     # pi_LM does not iterate: each run's curve is one constant, its open-loop cost.
@@ -273,6 +275,27 @@ def test_ranges_from_the_command_line_reach_both_configs(checkpoint):
     config = SELFPLAY.config(args)
     assert config.conditioned and config.randomize
     assert config.randomization.kv == (1.0, 3.0) and config.randomization.hoist_force == (0.5, 1.0)
+
+
+def test_the_planner_flag_picks_the_planner_of_both_planning_policies(checkpoint):
+    from sbnc_cli import build_parser
+    from sbnc_cli.sim2real import COMMAND as SIM2REAL
+
+    parser = build_parser()
+    base = ["sim2real", "--checkpoint", str(checkpoint)]
+    default = SIM2REAL.config(parser.parse_args(base))
+    assert default.planner == "sbnc"
+    assert default.make_planner("pendulum").config_dict()["anneal"] > 0  # the tuned SBNC
+    args = parser.parse_args([*base, "--planner", "sbnc-paper", "--samples", "16"])
+    planner = SIM2REAL.config(args).make_planner("pendulum")
+    settings = planner.config_dict()
+    # Alg. 1 as printed: UCB selection, no anneal; --samples still sets N.
+    assert settings["planner"] == "sbnc-paper" and settings["anneal"] == 0.0
+    assert settings["search"]["selection"]["type"] == "UCB"
+    assert settings["num_samples"] == 16
+    with pytest.raises(SystemExit) as exc:
+        parser.parse_args([*base, "--planner", "sbnc-tuned"])
+    assert exc.value.code == 2
 
 
 def test_a_folder_given_as_checkpoint_is_named_as_one(tmp_path, capsys, no_evaluation):
