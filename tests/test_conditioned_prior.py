@@ -217,8 +217,10 @@ def test_the_shipped_conditioned_prior_plans_for_the_model_it_is_given():
     prior = load_prior("checkpoints/crane_prior_conditioned.pt", crane)
     checkpoint = read_checkpoint("checkpoints/crane_prior_conditioned.pt")
     assert prior.param_dim == crane.param_dim
-    # Its provenance: the robust preset's run, seed 0, as checkpoints/README.md says.
-    assert checkpoint["config"] == preset("robust", seed=0).to_dict()
+    # Its provenance, as checkpoints/README.md says: the robust preset's run, seed 0, with
+    # the evaluation's N = 128 and T = 30 planner iterations.
+    shipped = dataclasses.replace(preset("robust", seed=0), num_samples=128, planner_iterations=30)
+    assert checkpoint["config"] == shipped.to_dict()
     s0 = crane.sample_initial_states(jax.random.PRNGKey(3), 8)
     light, heavy = (
         warm_start(
