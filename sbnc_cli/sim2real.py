@@ -68,8 +68,10 @@ class Sim2Real(Command["Sim2RealConfig"]):
         )
         parser.add_argument("--models", type=positive_int, default=None, help="M f_real models")
         parser.add_argument("--states", type=positive_int, default=None, help="S held-out states")
-        parser.add_argument("--iterations", type=positive_int, default=None, help="SBNC iterations")
-        parser.add_argument("--samples", type=positive_int, default=None, help="SBNC samples N")
+        parser.add_argument(
+            "--iterations", type=positive_int, default=None, help="planner iterations"
+        )
+        parser.add_argument("--samples", type=positive_int, default=None, help="planner samples N")
         parser.add_argument(
             "--planner",
             choices=PLANNER_NAMES,
@@ -84,7 +86,7 @@ class Sim2Real(Command["Sim2RealConfig"]):
             "--mpc-iterations",
             type=positive_int,
             default=None,
-            help="SBNC iterations per closed-loop replan",
+            help="planner iterations per closed-loop replan",
         )
         parser.add_argument("--no-randomize", action="store_true", help="f_real = f_sim (a check)")
         add_range_flag(parser, "--range", "ranges", RANGE_HELP + " (f_real and the estimate noise)")

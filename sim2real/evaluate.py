@@ -40,7 +40,7 @@ class Sim2RealConfig:
         checkpoint: the prior's checkpoint (its task is the evaluation's task).
         models: M, f_real draws.
         states: S, held-out initial states from rho.
-        iterations: SBNC iterations of the open-loop (planning) evaluation.
+        iterations: planner iterations of the open-loop (planning) evaluation.
         samples: N of the planner (None: the task's tuned value).
         planner: pi_SBPC's planner, with the task's tuned settings: ``"sbnc"`` (the tuned
             SBNC) or any other name of :data:`sbnc.planners.PLANNER_NAMES`, e.g.
