@@ -55,11 +55,14 @@ for stage in "$@"; do
                         --sigmas 0.1 0.3 1.0 --json "$OUT/res/engine_agreement_gpu.json" ;;
     # Warp from two carried parts of its wheel's xz tarball (WARP_PARTS, in order).
     warp-install) cat $WARP_PARTS | xz -d | tar -x -C /tmp/site && python3 -c "import warp; print('warp', warp.__version__)" ;;
-    selfplay) run capped SELFPLAY python3 -m sbnc_cli selfplay --task crane --preset paper --out runs/paper --resume \
-                && cp runs/paper/checkpoints/best.pt "$OUT/res/crane_prior.pt"
-              tar czf "$OUT/selfplay.tgz" -C runs paper ;;
+    # SELFPLAY_RUN names the run folder under runs/ (default paper) and SELFPLAY_ARGS adds
+    # flags, e.g. a conditioned run: SELFPLAY_RUN=cond SELFPLAY_ARGS="--randomize --conditioned".
+    selfplay) run_dir=runs/${SELFPLAY_RUN:-paper}
+              run capped SELFPLAY python3 -m sbnc_cli selfplay --task crane --preset paper --out "$run_dir" \
+                --resume ${SELFPLAY_ARGS:-} && cp "$run_dir/checkpoints/best.pt" "$OUT/res/crane_prior.pt"
+              tar czf "$OUT/selfplay.tgz" -C runs "${SELFPLAY_RUN:-paper}" ;;
     sim2real) run capped SIM2REAL python3 -m sbnc_cli sim2real --preset paper \
-                --checkpoint runs/paper/checkpoints/best.pt --out "$OUT/res/sim2real" ;;
+                --checkpoint "runs/${SELFPLAY_RUN:-paper}/checkpoints/best.pt" --out "$OUT/res/sim2real" ;;
     bench-planners) run capped BENCH_PLANNERS python3 benchmarks/bench_planners.py --tasks crane cube --repeats 2 \
                       --samples 128 1024 --json "$OUT/res/bench_planners.json" ;;
     bench-sbnc) run capped BENCH_SBNC python3 benchmarks/bench_sbnc.py --task crane cube --batch 1 256 --repeats 1 \
