@@ -218,8 +218,8 @@ def test_the_shipped_conditioned_prior_plans_for_the_model_it_is_given():
     checkpoint = read_checkpoint("checkpoints/crane_prior_conditioned.pt")
     assert prior.param_dim == crane.param_dim
     # Its provenance, as checkpoints/README.md says: the robust preset's run, seed 0, with
-    # the evaluation's N = 128 and T = 30 planner iterations.
-    shipped = dataclasses.replace(preset("robust", seed=0), num_samples=128, planner_iterations=30)
+    # the evaluation's N = 128 and T = 60 planner iterations.
+    shipped = dataclasses.replace(preset("robust", seed=0), num_samples=128, planner_iterations=60)
     assert checkpoint["config"] == shipped.to_dict()
     s0 = crane.sample_initial_states(jax.random.PRNGKey(3), 8)
     light, heavy = (
