@@ -13,10 +13,13 @@
 # kernels, calibrate, warp, warp-agreement and mpc-auto measure the backends (auto's choice, Warp, MJX's
 # kernels per step); calibrate keeps its cache in $OUT/res/cache. Sizes of the latency
 # stages may be shrunk through LATENCY_SAMPLES, LATENCY_BATCH, WARP_SAMPLES,
-# CALIBRATE_SELFPLAY_STATES (default 1024) and MPC_REPEATS.
+# CALIBRATE_SELFPLAY_STATES (default 1024) and MPC_REPEATS. SELFPLAY_RUN names the self-play
+# run folder under runs/ (default paper) that selfplay writes and sim2real reads, and
+# SELFPLAY_ARGS adds selfplay flags (e.g. "--randomize --conditioned").
 set -uo pipefail
 export PYTHONUNBUFFERED=1 NCCL_NVLS_ENABLE=0
 CALIBRATE_SELFPLAY_STATES=${CALIBRATE_SELFPLAY_STATES:-1024}
+SELFPLAY_RUN=${SELFPLAY_RUN:-paper}
 OUT=${OUT:-/tmp/out}
 mkdir -p "$OUT/res"
 if ! python3 -c "import mujoco" 2>/dev/null && [ ! -d /tmp/site/mujoco ]; then
@@ -55,14 +58,12 @@ for stage in "$@"; do
                         --sigmas 0.1 0.3 1.0 --json "$OUT/res/engine_agreement_gpu.json" ;;
     # Warp from two carried parts of its wheel's xz tarball (WARP_PARTS, in order).
     warp-install) cat $WARP_PARTS | xz -d | tar -x -C /tmp/site && python3 -c "import warp; print('warp', warp.__version__)" ;;
-    # SELFPLAY_RUN names the run folder under runs/ (default paper) and SELFPLAY_ARGS adds
-    # flags, e.g. a conditioned run: SELFPLAY_RUN=cond SELFPLAY_ARGS="--randomize --conditioned".
-    selfplay) run_dir=runs/${SELFPLAY_RUN:-paper}
-              run capped SELFPLAY python3 -m sbnc_cli selfplay --task crane --preset paper --out "$run_dir" \
-                --resume ${SELFPLAY_ARGS:-} && cp "$run_dir/checkpoints/best.pt" "$OUT/res/crane_prior.pt"
-              tar czf "$OUT/selfplay.tgz" -C runs "${SELFPLAY_RUN:-paper}" ;;
+    selfplay) run capped SELFPLAY python3 -m sbnc_cli selfplay --task crane --preset paper \
+                --out "runs/$SELFPLAY_RUN" --resume ${SELFPLAY_ARGS:-} \
+                && cp "runs/$SELFPLAY_RUN/checkpoints/best.pt" "$OUT/res/crane_prior.pt"
+              tar czf "$OUT/selfplay.tgz" -C runs "$SELFPLAY_RUN" ;;
     sim2real) run capped SIM2REAL python3 -m sbnc_cli sim2real --preset paper \
-                --checkpoint "runs/${SELFPLAY_RUN:-paper}/checkpoints/best.pt" --out "$OUT/res/sim2real" ;;
+                --checkpoint "runs/$SELFPLAY_RUN/checkpoints/best.pt" --out "$OUT/res/sim2real" ;;
     bench-planners) run capped BENCH_PLANNERS python3 benchmarks/bench_planners.py --tasks crane cube --repeats 2 \
                       --samples 128 1024 --json "$OUT/res/bench_planners.json" ;;
     bench-sbnc) run capped BENCH_SBNC python3 benchmarks/bench_sbnc.py --task crane cube --batch 1 256 --repeats 1 \
