@@ -243,7 +243,9 @@ def _shares_memory_space(array: jax.Array, device: torch.device) -> bool:
 def to_torch(array: jax.Array, device: torch.device) -> torch.Tensor:
     """A JAX array as a tensor on ``device``: zero-copy (DLPack) when the device matches."""
     if not _shares_memory_space(array, device):
-        return torch.as_tensor(np.asarray(array), device=device)
+        # A copy the tensor owns: np.asarray would be a read-only view of JAX's host
+        # buffer, which torch warns about and a write would corrupt.
+        return torch.as_tensor(np.array(array), device=device)
     tensor = torch.from_dlpack(array)
     return tensor if tensor.device == device else tensor.to(device)
 

@@ -8,8 +8,10 @@ import os
 import shutil
 import subprocess
 import sys
+import warnings
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 import torch
@@ -211,6 +213,18 @@ def test_zero_prior_is_the_nominal_plan_and_crosses_dlpack_without_copy():
     assert to_torch(vectors, torch.device("cpu")).data_ptr() == vectors.unsafe_buffer_pointer()
     with pytest.raises(ValueError, match="17"):
         prior(vectors[:, :5])
+
+
+def test_a_copy_across_memory_spaces_is_the_tensors_own(monkeypatch):
+    # The path of a GPU array handed to a prior on the CPU (or the reverse), forced here.
+    monkeypatch.setattr("learning.prior._shares_memory_space", lambda array, device: False)
+    vectors = jnp.arange(6.0, dtype=jnp.float32).reshape(2, 3)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        tensor = to_torch(vectors, torch.device("cpu"))
+    tensor += 1.0
+    np.testing.assert_array_equal(np.asarray(vectors), np.arange(6.0).reshape(2, 3))
+    np.testing.assert_array_equal(tensor.numpy(), np.arange(1.0, 7.0).reshape(2, 3))
 
 
 def test_mismatched_checkpoints_raise_clear_errors(full_run, pendulum):
