@@ -18,9 +18,10 @@ def _costs(backend, task, states=2, sequences=16):
 
 
 @pytest.mark.xfail(
-    reason="on an H100 (MuJoCo 3.17, warp-lang 1.20.1) Warp's crane costs were off MJX's and "
-    "the C engine's by a median of 100% (docs/results.md), while its CPU kernels agree with "
-    "MJX (test_engine_agreement.py): the GPU path (its graph capture) is unsolved",
+    reason="on an H100 (MuJoCo 3.17, warp-lang 1.20.1) Warp's crane costs over 2 states x 16 "
+    "sequences were off MJX's by a median of 100%, while one state's rollout on the same GPU "
+    "equals Warp's CPU kernels to 1e-5 and those agree with MJX (docs/results.md): the batch "
+    "over states or models on the GPU is unsolved",
     strict=True,
 )
 def test_warp_runs_twice_and_agrees_with_mjx():

@@ -30,7 +30,8 @@ class MJXBackend:
         impl: MJX's implementation, ``"jax"`` or ``"warp"``.
         graph_mode: Warp only: how its kernels are captured as CUDA graphs, a name of
             ``warp.JaxCallableGraphMode`` (``"NONE"``, ``"JAX"``, ``"WARP"``, ...); None for
-            MJX's choice (``"WARP"`` on a GPU, ``"JAX"`` on a CPU).
+            MJX's choice (``"WARP"`` on a GPU, ``"JAX"`` on a CPU). ``"JAX"`` fails on an
+            H100 (CUDA cannot add Warp's graph as a child node of JAX's).
     """
 
     name: str = "mjx"
