@@ -10,7 +10,8 @@ Settings that change the launch count are measured as variants: ``--unroll`` (ph
 per loop iteration of the rollout's scan) in-process, and XLA flag sets, each in a fresh
 child process because XLA reads its flags once. ``--xla-flags=SET`` is given once per set
 and needs the ``=``: a set starts with ``--``, which argparse would otherwise take for an
-option of this script. ``--backends`` adds Warp and the C engine to the same cells.
+option of this script. ``--backends`` adds Warp and the C engine to the same cells, and
+``--threads`` times the C engine at each of several thread counts.
 
 Example (on the GPU):
     python benchmarks/bench_latency.py --tasks crane cube --samples 1 128 1024 8192 \\
@@ -84,9 +85,12 @@ def measure(args: argparse.Namespace, flags: str) -> Iterator[dict[str, Any]]:
         task = get_task(task_name)
         steps = task.horizon_steps
         for name in args.backends:
-            for unroll in args.unroll if name != "c" else [1]:
+            # The C engine's knob is its thread count; the JAX engines' is the unroll.
+            knobs = (args.threads or [CBackend().threads]) if name == "c" else args.unroll
+            for knob in knobs:
+                unroll, threads = (1, knob) if name == "c" else (knob, None)
                 backend = (
-                    CBackend()
+                    CBackend(threads=threads)
                     if name == "c"
                     else MJXBackend(
                         name=name, unroll=unroll, impl="warp" if name == "warp" else "jax"
@@ -126,6 +130,7 @@ def measure(args: argparse.Namespace, flags: str) -> Iterator[dict[str, Any]]:
                                 samples=n,
                                 batch=batch,
                                 unroll=unroll,
+                                threads=threads,
                                 xla_flags=flags,
                                 ms=1e3 * wall,
                                 ms_per_physics_step=1e3 * wall / steps,
@@ -147,6 +152,9 @@ def main() -> int:
     parser.add_argument("--samples", nargs="+", type=int, default=[128])
     parser.add_argument("--batch", nargs="+", type=int, default=[1])
     parser.add_argument("--unroll", nargs="+", type=int, default=[1])
+    parser.add_argument(
+        "--threads", nargs="+", type=int, default=None, help="C engine threads (default: all)"
+    )
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--profile", action="store_true", help="count kernels from a trace")
     parser.add_argument(
@@ -182,6 +190,8 @@ def main() -> int:
     child_argv = ["--child", "--repeats", str(args.repeats)]
     for option in ("tasks", "backends", "planners", "samples", "batch", "unroll"):
         child_argv += [f"--{option}", *map(str, getattr(args, option))]
+    if args.threads:
+        child_argv += ["--threads", *map(str, args.threads)]
     if args.profile:
         child_argv.append("--profile")
     for flags in args.xla_flags:

@@ -10,7 +10,7 @@
 # table1-wide does the same for the equal-wall-clock sweeps (.gpu/table1-TASK-wide/).
 # warp-install unpacks warp-lang into /tmp/site from WARP_PARTS: its wheel (150 MB, less
 # warp/examples and the CPU-only warp/bin/warp-clang.so) as tar | xz, split to fit two calls.
-# kernels, calibrate, warp, warp-agreement and mpc-auto measure the backends (auto's choice, Warp, MJX's
+# kernels, calibrate, warp, c-threads, warp-agreement and mpc-auto measure the backends (auto's choice, Warp, MJX's
 # kernels per step); calibrate keeps its cache in $OUT/res/cache. Sizes of the latency
 # stages may be shrunk through LATENCY_SAMPLES, LATENCY_BATCH, WARP_SAMPLES,
 # CALIBRATE_SELFPLAY_STATES (default 1024) and MPC_REPEATS. SELFPLAY_RUN names the self-play
@@ -104,6 +104,10 @@ for stage in "$@"; do
           run capped WARP python3 benchmarks/bench_latency.py --tasks crane --backends $engines \
             --planners sbnc mppi --samples ${WARP_SAMPLES:-128 1024} --batch 1 --repeats 5 \
             --json "$OUT/res/warp.json" ;;
+    # The C engine at several thread counts (on a GPU host JAX's runtime threads share the cores).
+    c-threads) run capped C_THREADS python3 benchmarks/bench_latency.py --tasks crane --backends c \
+                 --planners sbnc --samples 128 --batch 1 --threads ${C_THREADS:-4 8 12 16} --repeats 5 \
+                 --json "$OUT/res/c_threads.json" ;;
     # Where Warp's rollout leaves MJX's: per-step state and sensor differences, by variant.
     warp-agreement) run capped WARP_AGREEMENT python3 benchmarks/warp_agreement.py --task crane \
                       --sequences 8 --json "$OUT/res/warp_agreement.json" ;;

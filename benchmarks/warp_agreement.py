@@ -9,11 +9,19 @@ on MuJoCo Warp, through ``MJXBackend.rollout``, in variants that separate the su
 - ``euler`` (the crane): :class:`~sbnc.tasks.crane.EulerCrane`, where MJX, Warp and the C
   engine integrate the same equations (on the CPU they agree to 1e-5): a gap here is not the
   integrator's;
-- ``alone``: each sequence rolled out in a batch of one, against its row in the batch.
+- ``states``: ``--states`` initial states from the task's rho, each with the nominal
+  parameters, in one vmapped call as planners and self-play make it (an outer batch over
+  states and models around the batch of sequences); ``states-shared``: the same states
+  under one unbatched model (``params={}``), which tells a batched model from a batched
+  state;
+- ``alone``: each sequence rolled out in a batch of one, against its row in the batch;
+- ``states-alone``: each initial state rolled out in a call of its own, against its row of
+  the vmapped ``states`` call.
 
-The first three run once per Warp graph mode of ``--graph-modes`` (``default`` is MJX's
+All but the last two run once per Warp graph mode of ``--graph-modes`` (``default`` is MJX's
 choice: Warp's own graph capture on a GPU, JAX's on a CPU), since graphs replayed for
-matching buffer addresses are the GPU path the CPU never takes.
+matching buffer addresses are the GPU path the CPU never takes. A graph mode that fails to
+run is recorded with its error, and the others go on.
 
 For each variant it reports, per physics step, the largest absolute difference of ``qpos``,
 ``qvel`` and ``sensordata`` from MJX's (the first step where each exceeds 1e-3, and the
@@ -65,6 +73,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--task", default="crane")
     parser.add_argument("--sequences", type=int, default=8)
+    parser.add_argument("--states", type=int, default=3, help="initial states of 'states'")
     parser.add_argument("--sigma", type=float, default=0.3)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument(
@@ -99,23 +108,53 @@ def main(argv: list[str] | None = None) -> int:
         fn = jax.jit(lambda p, u: engines[engine].rollout(on, p, s0, u))
         return jax.block_until_ready(fn(params, ctrl))
 
+    starts = task.sample_initial_states(jax.random.PRNGKey(args.seed + 1), args.states)
+    batched_params = jax.tree.map(
+        lambda a: jnp.broadcast_to(a, (args.states, *a.shape)), task.nominal_params()
+    )
+
+    def roll_states(engine: str, starts: Any, params: Any) -> Any:
+        one = lambda s, p: engines[engine].rollout(task, p, s, controls)  # noqa: E731
+        return jax.block_until_ready(jax.jit(jax.vmap(one))(starts, params))
+
+    def flat(traj: Any) -> Any:
+        """(states, B, H, ...) trajectories as (states * B, H, ...); (B, H, ...) as they are."""
+        if traj.qpos.ndim == 3:
+            return traj
+        return jax.tree.map(lambda a: a.reshape(-1, *a.shape[2:]), traj)
+
+    def row(i: int, tree: Any) -> Any:
+        return jax.tree.map(lambda a: a[i : i + 1], tree)
+
     def cost(traj: Any) -> np.ndarray:
         return np.asarray(jax.vmap(task.trajectory_cost)(traj))
+
+    def compare(variant: str, engine: str, ref: Any, run: Any, *args: Any) -> None:
+        try:
+            warp = run(engine, *args)
+        except Exception as error:  # a graph mode this GPU cannot run; the rest go on
+            record(dict(variant=variant, engine=engine, error=str(error).splitlines()[0]))
+            return
+        ref, warp = flat(ref), flat(warp)
+        record(
+            dict(
+                variant=variant,
+                engine=engine,
+                departure=departure(ref, warp),
+                cost_mjx=cost(ref).tolist(),
+                cost_warp=cost(warp).tolist(),
+                cost_rel_diff=rel_diff(cost(warp), cost(ref)).tolist(),
+            )
+        )
 
     for variant, (on, params) in variants.items():
         ref = roll("mjx", params, controls, on)
         for engine in warps:
-            warp = roll(engine, params, controls, on)
-            record(
-                dict(
-                    variant=variant,
-                    engine=engine,
-                    departure=departure(ref, warp),
-                    cost_mjx=cost(ref).tolist(),
-                    cost_warp=cost(warp).tolist(),
-                    cost_rel_diff=rel_diff(cost(warp), cost(ref)).tolist(),
-                )
-            )
+            compare(variant, engine, ref, roll, params, controls, on)
+    for variant, params in (("states", batched_params), ("states-shared", {})):
+        ref = roll_states("mjx", starts, params)
+        for engine in warps:
+            compare(variant, engine, ref, roll_states, starts, params)
     first = next(iter(warps))
     batched = roll(first, {}, controls)
     alone = jax.tree.map(
@@ -123,6 +162,14 @@ def main(argv: list[str] | None = None) -> int:
         *(roll(first, {}, controls[i : i + 1]) for i in range(args.sequences)),
     )
     record(dict(variant="alone", engine=first, departure=departure(batched, alone)))
+    together = roll_states(first, starts, batched_params)
+    each = jax.tree.map(
+        lambda *xs: jnp.concatenate(xs),
+        *(roll_states(first, *row(i, (starts, batched_params))) for i in range(args.states)),
+    )
+    record(
+        dict(variant="states-alone", engine=first, departure=departure(flat(together), flat(each)))
+    )
     return 0
 
 
