@@ -126,6 +126,10 @@ def main(argv: list[str] | None = None) -> int:
     def row(i: int, tree: Any) -> Any:
         return jax.tree.map(lambda a: a[i : i + 1], tree)
 
+    def joined(parts: Any) -> Any:
+        """Trajectories of separate calls, concatenated along their first axis."""
+        return jax.tree.map(lambda *xs: jnp.concatenate(xs), *parts)
+
     def cost(traj: Any) -> np.ndarray:
         return np.asarray(jax.vmap(task.trajectory_cost)(traj))
 
@@ -157,16 +161,10 @@ def main(argv: list[str] | None = None) -> int:
             compare(variant, engine, ref, roll_states, starts, params)
     first = next(iter(warps))
     batched = roll(first, {}, controls)
-    alone = jax.tree.map(
-        lambda *xs: jnp.concatenate(xs),
-        *(roll(first, {}, controls[i : i + 1]) for i in range(args.sequences)),
-    )
+    alone = joined(roll(first, {}, controls[i : i + 1]) for i in range(args.sequences))
     record(dict(variant="alone", engine=first, departure=departure(batched, alone)))
     together = roll_states(first, starts, batched_params)
-    each = jax.tree.map(
-        lambda *xs: jnp.concatenate(xs),
-        *(roll_states(first, *row(i, (starts, batched_params))) for i in range(args.states)),
-    )
+    each = joined(roll_states(first, *row(i, (starts, batched_params))) for i in range(args.states))
     record(
         dict(variant="states-alone", engine=first, departure=departure(flat(together), flat(each)))
     )
