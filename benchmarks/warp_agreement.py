@@ -13,7 +13,10 @@ on MuJoCo Warp, through ``MJXBackend.rollout``, in variants that separate the su
   parameters, in one vmapped call as planners and self-play make it (an outer batch over
   states and models around the batch of sequences); ``states-shared``: the same states
   under one unbatched model (``params={}``), which tells a batched model from a batched
-  state;
+  state; ``states-controls``: as ``states``, but each state with sequences of its own, so
+  the controls are batched by both vmaps (as in planners, self-play and the GPU test);
+- ``costs-fn``: the GPU test's own quantity, :func:`~sbnc.backends.select.rollout_costs_fn`
+  (``--states`` copies of the initial state, sequences of their own), costs only;
 - ``alone``: each sequence rolled out in a batch of one, against its row in the batch;
 - ``states-alone``: each initial state rolled out in a call of its own, against its row of
   the vmapped ``states`` call.
@@ -25,7 +28,9 @@ run is recorded with its error, and the others go on.
 
 For each variant it reports, per physics step, the largest absolute difference of ``qpos``,
 ``qvel`` and ``sensordata`` from MJX's (the first step where each exceeds 1e-3, and the
-values at steps 1, 10 and the last), and the relative difference of the trajectory costs.
+values at steps 1, 10 and the last), the largest magnitude of each field on both sides (a
+field an engine leaves at zero shows as a zero scale), and the relative difference of the
+trajectory costs.
 
 Usage (with warp-lang installed; on a CPU it runs Warp's CPU kernels):
     python benchmarks/warp_agreement.py --task crane --sequences 8 --json warp_agreement.json
@@ -44,6 +49,7 @@ from common import host_metadata
 from engine_agreement import random_controls, rel_diff
 
 from sbnc.backends import MJXBackend, require_warp
+from sbnc.backends.select import rollout_costs_fn
 from sbnc.io.files import write_json
 from sbnc.tasks import get_task
 from sbnc.tasks.crane import EulerCrane
@@ -65,6 +71,7 @@ def departure(ref: Any, other: Any) -> dict[str, Any]:
             at_step_10=float(per_step[min(9, per_step.size - 1)]),
             at_last=float(per_step[-1]),
             ref_scale=float(np.abs(a).max()),
+            other_scale=float(np.abs(b).max()),
         )
     return out
 
@@ -113,9 +120,16 @@ def main(argv: list[str] | None = None) -> int:
         lambda a: jnp.broadcast_to(a, (args.states, *a.shape)), task.nominal_params()
     )
 
-    def roll_states(engine: str, starts: Any, params: Any) -> Any:
-        one = lambda s, p: engines[engine].rollout(task, p, s, controls)  # noqa: E731
-        return jax.block_until_ready(jax.jit(jax.vmap(one))(starts, params))
+    per_state = jax.vmap(lambda k: random_controls(task, k, args.sigma, args.sequences))(
+        jax.random.split(jax.random.PRNGKey(args.seed + 2), args.states)
+    )
+
+    def roll_states(engine: str, starts: Any, params: Any, ctrl: jax.Array = controls) -> Any:
+        """Rollouts from each start; ``ctrl`` is (B, H, nu), shared, or (states, B, H, nu)."""
+        one = lambda s, p, u: engines[engine].rollout(task, p, s, u)  # noqa: E731
+        axis = 0 if ctrl.ndim == 4 else None
+        fn = jax.jit(jax.vmap(one, in_axes=(0, 0 if params else None, axis)))
+        return jax.block_until_ready(fn(starts, params, ctrl))
 
     def flat(traj: Any) -> Any:
         """(states, B, H, ...) trajectories as (states * B, H, ...); (B, H, ...) as they are."""
@@ -155,10 +169,34 @@ def main(argv: list[str] | None = None) -> int:
         ref = roll("mjx", params, controls, on)
         for engine in warps:
             compare(variant, engine, ref, roll, params, controls, on)
-    for variant, params in (("states", batched_params), ("states-shared", {})):
-        ref = roll_states("mjx", starts, params)
+    for variant, params, ctrl in (
+        ("states", batched_params, controls),
+        ("states-shared", {}, controls),
+        ("states-controls", batched_params, per_state),
+    ):
+        ref = roll_states("mjx", starts, params, ctrl)
         for engine in warps:
-            compare(variant, engine, ref, roll_states, starts, params)
+            compare(variant, engine, ref, roll_states, starts, params, ctrl)
+
+    def costs_fn(engine: str) -> np.ndarray:
+        return np.asarray(rollout_costs_fn(task, engines[engine], args.states, args.sequences)())
+
+    ref_costs = costs_fn("mjx")
+    for engine in warps:
+        try:
+            costs = costs_fn(engine)
+        except Exception as error:  # as in compare
+            record(dict(variant="costs-fn", engine=engine, error=str(error).splitlines()[0]))
+            continue
+        record(
+            dict(
+                variant="costs-fn",
+                engine=engine,
+                cost_mjx=ref_costs.ravel().tolist(),
+                cost_warp=costs.ravel().tolist(),
+                cost_rel_diff=rel_diff(costs, ref_costs).ravel().tolist(),
+            )
+        )
     first = next(iter(warps))
     batched = roll(first, {}, controls)
     alone = joined(roll(first, {}, controls[i : i + 1]) for i in range(args.sequences))

@@ -415,3 +415,4 @@ def test_warp_rollout_matches_mjx(pendulum, graph_mode):
     backend = dataclasses.replace(get_backend("warp"), graph_mode=graph_mode)
     warp = jax.jit(backend.rollout, static_argnums=0)(*args)
     np.testing.assert_allclose(warp.qpos, ref.qpos, rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(warp.qvel, ref.qvel, rtol=1e-4, atol=1e-4)

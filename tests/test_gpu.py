@@ -9,6 +9,7 @@ import pytest
 from sbnc.backends import MJXBackend, get_backend
 from sbnc.backends.select import rollout_costs_fn
 from sbnc.tasks import get_task
+from sbnc.tasks.crane import EulerCrane
 
 pytestmark = pytest.mark.skipif(jax.default_backend() == "cpu", reason="needs a GPU")
 
@@ -19,9 +20,9 @@ def _costs(backend, task, states=2, sequences=16):
 
 @pytest.mark.xfail(
     reason="on an H100 (MuJoCo 3.17, warp-lang 1.20.1) Warp's crane costs over 2 states x 16 "
-    "sequences were off MJX's by a median of 100%, while one state's rollout on the same GPU "
-    "equals Warp's CPU kernels to 1e-5 and those agree with MJX (docs/results.md): the batch "
-    "over states or models on the GPU is unsolved",
+    "sequences were off MJX's by a median of 100%; one state, a batch of states and a batch "
+    "of models each agree with MJX as the C engine does (docs/results.md), so the suspect "
+    "left is controls batched by both vmaps",
     strict=True,
 )
 def test_warp_runs_twice_and_agrees_with_mjx():
@@ -43,6 +44,29 @@ def test_warp_runs_twice_and_agrees_with_mjx():
     # MJX and C differ on the crane by about 1% (implicitfast across its two trees); Warp
     # should be as close to MJX as that.
     assert rel(first, mjx) < 0.1
+
+
+@pytest.mark.xfail(
+    reason="on an H100 (MuJoCo 3.17, warp-lang 1.20.1) every qvel Warp's rollout returns for "
+    "a batch of sequences is 0, while qpos and the sensors follow MJX's (docs/results.md)",
+    strict=True,
+)
+def test_warp_returns_the_velocities_it_simulates():
+    from mujoco.mjx import warp as mjx_warp
+
+    if not mjx_warp.WARP_INSTALLED:
+        pytest.skip("warp-lang is not installed")
+    # Under Euler, MJX and Warp integrate the same equations: the states agree to float32.
+    task = EulerCrane()
+    controls = 0.3 * jax.random.normal(jax.random.PRNGKey(0), (8, 40, task.nu))
+
+    def roll(backend):
+        fn = jax.jit(lambda u: backend.rollout(task, {}, task.initial_state(), u))
+        return jax.block_until_ready(fn(controls))
+
+    ref, warp = roll(MJXBackend()), roll(get_backend("warp"))
+    np.testing.assert_allclose(warp.qpos, ref.qpos, atol=1e-3)
+    np.testing.assert_allclose(warp.qvel, ref.qvel, atol=1e-2)
 
 
 def test_trimmed_crane_matches_plain_on_gpu():
