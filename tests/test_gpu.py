@@ -41,8 +41,8 @@ def test_warp_runs_twice_and_agrees_with_mjx():
     c = _costs(get_backend("c"), task)
     rel = lambda a, b: float(np.median(np.abs(a - b) / np.abs(b)))  # noqa: E731
     print(f"warp vs mjx median rel cost diff {rel(first, mjx):.3g}, vs c {rel(first, c):.3g}")
-    # MJX and C differ on the crane by about 1% (implicitfast across its two trees); Warp
-    # should be as close to MJX as that.
+    # For these rollouts C (and Warp's CPU kernels) differ from MJX by a median of about 7%:
+    # implicitfast across the crane's two trees. Warp should be as close to MJX as that.
     assert rel(first, mjx) < 0.1
 
 
