@@ -147,11 +147,17 @@ def main(argv: list[str] | None = None) -> int:
     def cost(traj: Any) -> np.ndarray:
         return np.asarray(jax.vmap(task.trajectory_cost)(traj))
 
-    def compare(variant: str, engine: str, ref: Any, run: Any, *args: Any) -> None:
+    def attempt(variant: str, engine: str, run: Any, *args: Any) -> Any:
+        """``run(engine, *args)``, or None after recording the error of a failing graph mode."""
         try:
-            warp = run(engine, *args)
+            return run(engine, *args)
         except Exception as error:  # a graph mode this GPU cannot run; the rest go on
             record(dict(variant=variant, engine=engine, error=str(error).splitlines()[0]))
+            return None
+
+    def compare(variant: str, engine: str, ref: Any, run: Any, *args: Any) -> None:
+        warp = attempt(variant, engine, run, *args)
+        if warp is None:
             return
         ref, warp = flat(ref), flat(warp)
         record(
@@ -179,14 +185,13 @@ def main(argv: list[str] | None = None) -> int:
             compare(variant, engine, ref, roll_states, starts, params, ctrl)
 
     def costs_fn(engine: str) -> np.ndarray:
+        """The GPU test's (states, sequences) costs on ``engine``."""
         return np.asarray(rollout_costs_fn(task, engines[engine], args.states, args.sequences)())
 
     ref_costs = costs_fn("mjx")
     for engine in warps:
-        try:
-            costs = costs_fn(engine)
-        except Exception as error:  # as in compare
-            record(dict(variant="costs-fn", engine=engine, error=str(error).splitlines()[0]))
+        costs = attempt("costs-fn", engine, costs_fn)
+        if costs is None:
             continue
         record(
             dict(
