@@ -416,3 +416,29 @@ def test_warp_rollout_matches_mjx(pendulum, graph_mode):
     warp = jax.jit(backend.rollout, static_argnums=0)(*args)
     np.testing.assert_allclose(warp.qpos, ref.qpos, rtol=1e-4, atol=1e-5)
     np.testing.assert_allclose(warp.qvel, ref.qvel, rtol=1e-4, atol=1e-4)
+
+
+def test_warp_gives_each_state_its_own_model_under_vmap(pendulum):
+    """Per-state models in a vmap over states: each state's rows equal its call alone."""
+    from mujoco.mjx import warp as mjx_warp
+
+    from sbnc.backends import get_backend
+
+    if not mjx_warp.WARP_INSTALLED:
+        pytest.skip("warp-lang is not installed")
+    backend = get_backend("warp")
+    nominal = pendulum.nominal_params()
+    scales = jnp.array([0.5, 1.0, 2.0])
+    params = {
+        "body_mass": nominal["body_mass"] * scales[:, None],
+        "dof_damping": jnp.broadcast_to(nominal["dof_damping"], (3, 1)) + scales[:, None],
+    }
+    s0 = pendulum.initial_state()
+    controls = 0.5 * jax.random.normal(jax.random.PRNGKey(1), (4, 30, pendulum.nu))
+    roll = jax.jit(lambda p: backend.rollout(pendulum, p, s0, controls))
+    together = jax.jit(jax.vmap(lambda p: backend.rollout(pendulum, p, s0, controls)))(params)
+    for i in range(3):
+        alone = roll({name: value[i] for name, value in params.items()})
+        np.testing.assert_allclose(together.qpos[i], alone.qpos, rtol=1e-6, atol=1e-6)
+    # The models differ enough that a state given another's model would fail above.
+    assert float(jnp.abs(together.qpos[0] - together.qpos[2]).max()) > 1e-2

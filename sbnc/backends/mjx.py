@@ -6,6 +6,7 @@ import weakref
 from dataclasses import dataclass
 
 import jax
+import jax.numpy as jnp
 
 from sbnc.infra.diagnostics import mjx
 from sbnc.tasks.base import ModelParams, SimState, TaskProtocol, Trajectory
@@ -56,19 +57,27 @@ class MJXBackend:
         if self.impl == "jax":
             model = task.mjx_model.replace(**params)
             data0 = mjx.make_data(model)
+            per_sequence: ModelParams = {}
         else:
-            base, data0 = _warp_model_and_data(task, self.graph_mode)
-            model = base.replace(**params)
+            model, data0 = _warp_model_and_data(task, self.graph_mode)
+            # Warp hands a batch of n models to its worlds cyclically (world w gets model
+            # w mod n). Under an outer vmap the worlds are states x sequences, row-major, but
+            # the models are one per state; a copy per sequence lines the two batches up.
+            per_sequence = jax.tree.map(
+                lambda a: jnp.broadcast_to(a, (controls.shape[0], *jnp.shape(a))), params
+            )
         data0 = data0.replace(qpos=s0.qpos, qvel=s0.qvel)
 
-        def one(ctrl_seq: jax.Array) -> Trajectory:
+        def one(ctrl_seq: jax.Array, p: ModelParams) -> Trajectory:
+            m = model.replace(**p)
+
             def body(data: mjx.Data, u: jax.Array) -> tuple[mjx.Data, Trajectory]:
-                data = mjx.step(model, data.replace(ctrl=u))
+                data = mjx.step(m, data.replace(ctrl=u))
                 return data, Trajectory(data.qpos, data.qvel, data.sensordata, u)
 
             return jax.lax.scan(body, data0, ctrl_seq, unroll=self.unroll)[1]
 
-        return jax.vmap(one)(controls)
+        return jax.vmap(one)(controls, per_sequence)
 
 
 _WARP_MODELS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
