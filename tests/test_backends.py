@@ -435,10 +435,13 @@ def test_warp_gives_each_state_its_own_model_under_vmap(pendulum):
     }
     s0 = pendulum.initial_state()
     controls = 0.5 * jax.random.normal(jax.random.PRNGKey(1), (4, 30, pendulum.nu))
-    roll = jax.jit(lambda p: backend.rollout(pendulum, p, s0, controls))
-    together = jax.jit(jax.vmap(lambda p: backend.rollout(pendulum, p, s0, controls)))(params)
+
+    def roll(p):
+        return backend.rollout(pendulum, p, s0, controls)
+
+    together = jax.jit(jax.vmap(roll))(params)
     for i in range(3):
-        alone = roll({name: value[i] for name, value in params.items()})
+        alone = jax.jit(roll)({name: value[i] for name, value in params.items()})
         np.testing.assert_allclose(together.qpos[i], alone.qpos, rtol=1e-6, atol=1e-6)
     # The models differ enough that a state given another's model would fail above.
     assert float(jnp.abs(together.qpos[0] - together.qpos[2]).max()) > 1e-2
