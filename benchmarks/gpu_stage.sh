@@ -125,10 +125,14 @@ for stage in "$@"; do
                  x = jnp.broadcast_to(task.nominal_controls(), (states, *task.nominal_controls().shape))
                  p = jax.tree.map(lambda a: jnp.broadcast_to(a, (states, *a.shape)), task.nominal_params())
                  vm = jax.jit(lambda s, u: jax.vmap(lambda si, ui, pi: task.trajectory_cost(jax.tree.map(lambda a: a[0], MJXBackend().rollout(task, pi, si, task.knots_to_controls(ui)[None]))))(s, u, p))
+                 x = x + 0.1 * jax.random.normal(jax.random.PRNGKey(1), x.shape)
+                 costs = {}
                  for name, fn in (('lax_map_alone', lambda: open_loop_cost(task, s0, x, MJXBackend())), ('vmapped', lambda: vm(s0, x))):
-                     jax.block_until_ready(fn()); t = time.perf_counter(); jax.block_until_ready(fn())
+                     jax.block_until_ready(fn()); t = time.perf_counter(); costs[name] = jax.block_until_ready(fn())
                      rows.append(dict(states=states, how=name, seconds=time.perf_counter() - t)); print(rows[-1], flush=True)
-                     write_json(sys.argv[1], rows)" "$OUT/res/resim.json" ;;
+                 rel = jnp.abs(costs['vmapped'] - costs['lax_map_alone']) / jnp.abs(costs['lax_map_alone'])
+                 rows.append(dict(states=states, how='vmapped_vs_alone', max_rel_cost_diff=float(rel.max()), median_rel_cost_diff=float(jnp.median(rel)))); print(rows[-1], flush=True)
+                 write_json(sys.argv[1], rows)" "$OUT/res/resim.json" ;;
     mpc-auto) run capped MPC_AUTO python3 benchmarks/bench_mpc.py --tasks crane --planner sbnc --backend auto \
                 --iterations 5 --repeats ${MPC_REPEATS:-5} --json "$OUT/res/mpc_auto.json" ;;
     table1-resume) table1_resumed "table1-$TABLE1_TASK" "$TABLE1_TASK" ${TABLE1_ARGS:-} ;;

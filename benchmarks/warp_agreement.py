@@ -19,7 +19,14 @@ on MuJoCo Warp, through ``MJXBackend.rollout``, in variants that separate the su
   (``--states`` copies of the initial state, sequences of their own), costs only;
 - ``alone``: each sequence rolled out in a batch of one, against its row in the batch;
 - ``states-alone``: each initial state rolled out in a call of its own, against its row of
-  the vmapped ``states`` call.
+  the vmapped ``states`` call;
+- ``velocity-readouts``: where a batch's velocities are lost. From a start with nonzero
+  velocities, the largest |qvel| (and its difference from MJX's) as read four ways: the
+  rollout's recorded trajectory, that trajectory's qvel plus zero (a fresh buffer), the
+  scan's final carry, and ten ``mjx.step`` calls unrolled in one vmapped function, without
+  a scan. A readout
+  that equals the start's velocities shows a field passed through, one of zeros a field
+  never written.
 
 All but the last two run once per Warp graph mode of ``--graph-modes`` (``default`` is MJX's
 choice: Warp's own graph capture on a GPU, JAX's on a CPU), since graphs replayed for
@@ -47,6 +54,7 @@ import jax.numpy as jnp
 import numpy as np
 from common import host_metadata
 from engine_agreement import random_controls, rel_diff
+from mujoco import mjx
 
 from sbnc.backends import MJXBackend, require_warp
 from sbnc.backends.select import rollout_costs_fn
@@ -211,7 +219,62 @@ def main(argv: list[str] | None = None) -> int:
     record(
         dict(variant="states-alone", engine=first, departure=departure(flat(together), flat(each)))
     )
+    moving = s0._replace(qvel=jnp.full_like(s0.qvel, 0.5))
+    ref_reads = velocity_readouts(MJXBackend(), task, moving, controls)
+    for engine in warps:
+        reads = attempt(
+            "velocity-readouts", engine, velocity_readouts, warps[engine], task, moving, controls
+        )
+        if reads is None:
+            continue
+        record(
+            dict(
+                variant="velocity-readouts",
+                engine=engine,
+                start_scale=float(np.abs(np.asarray(moving.qvel)).max()),
+                readouts={
+                    name: dict(
+                        scale=float(np.abs(value).max()),
+                        mjx_scale=float(np.abs(ref_reads[name]).max()),
+                        max_diff=float(np.abs(value - ref_reads[name]).max()),
+                    )
+                    for name, value in reads.items()
+                },
+            )
+        )
     return 0
+
+
+def velocity_readouts(
+    backend: MJXBackend, task: Any, s0: Any, controls: jax.Array, steps: int = 10
+) -> dict[str, np.ndarray]:
+    """A batch's velocities after ``steps`` steps, read from four places (see the module)."""
+    controls = controls[:, :steps]
+    traj = jax.jit(lambda u: backend.rollout(task, {}, s0, u))(controls)
+    if backend.impl == "jax":
+        model, data0 = task.mjx_model, mjx.make_data(task.mjx_model)
+    else:
+        from sbnc.backends.mjx import _warp_model_and_data
+
+        model, data0 = _warp_model_and_data(task, backend.graph_mode)
+    data0 = data0.replace(qpos=s0.qpos, qvel=s0.qvel)
+
+    def scan_one(ctrl: jax.Array) -> jax.Array:
+        body = lambda d, u: (mjx.step(model, d.replace(ctrl=u)), None)  # noqa: E731
+        return jax.lax.scan(body, data0, ctrl)[0].qvel
+
+    def unrolled_one(ctrl: jax.Array) -> jax.Array:
+        data = data0
+        for t in range(steps):
+            data = mjx.step(model, data.replace(ctrl=ctrl[t]))
+        return data.qvel
+
+    return {
+        "trajectory": np.asarray(traj.qvel[:, -1]),
+        "trajectory_plus_zero": np.asarray(jax.jit(lambda q: q + 0.0)(traj.qvel)[:, -1]),
+        "scan_carry": np.asarray(jax.jit(jax.vmap(scan_one))(controls)),
+        "unrolled_steps": np.asarray(jax.jit(jax.vmap(unrolled_one))(controls)),
+    }
 
 
 if __name__ == "__main__":
