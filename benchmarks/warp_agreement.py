@@ -21,12 +21,10 @@ on MuJoCo Warp, through ``MJXBackend.rollout``, in variants that separate the su
 - ``states-alone``: each initial state rolled out in a call of its own, against its row of
   the vmapped ``states`` call;
 - ``velocity-readouts``: where a batch's velocities are lost. From a start with nonzero
-  velocities, the largest |qvel| (and its difference from MJX's) as read four ways: the
-  rollout's recorded trajectory, that trajectory's qvel plus zero (a fresh buffer), the
-  scan's final carry, and ten ``mjx.step`` calls unrolled in one vmapped function, without
-  a scan. A readout
-  that equals the start's velocities shows a field passed through, one of zeros a field
-  never written.
+  velocities, the largest |qvel| (and its difference from MJX's) as read three ways: the
+  rollout's recorded trajectory, the scan's final carry, and ten ``mjx.step`` calls unrolled
+  in one vmapped function, without a scan. A readout that equals the start's velocities
+  shows a field passed through, one of zeros a field never written.
 
 All but the last two run once per Warp graph mode of ``--graph-modes`` (``default`` is MJX's
 choice: Warp's own graph capture on a GPU, JAX's on a CPU), since graphs replayed for
@@ -248,7 +246,7 @@ def main(argv: list[str] | None = None) -> int:
 def velocity_readouts(
     backend: MJXBackend, task: Any, s0: Any, controls: jax.Array, steps: int = 10
 ) -> dict[str, np.ndarray]:
-    """A batch's velocities after ``steps`` steps, read from four places (see the module)."""
+    """A batch's velocities after ``steps`` steps, read from three places (see the module)."""
     controls = controls[:, :steps]
     traj = jax.jit(lambda u: backend.rollout(task, {}, s0, u))(controls)
     if backend.impl == "jax":
@@ -271,7 +269,6 @@ def velocity_readouts(
 
     return {
         "trajectory": np.asarray(traj.qvel[:, -1]),
-        "trajectory_plus_zero": np.asarray(jax.jit(lambda q: q + 0.0)(traj.qvel)[:, -1]),
         "scan_carry": np.asarray(jax.jit(jax.vmap(scan_one))(controls)),
         "unrolled_steps": np.asarray(jax.jit(jax.vmap(unrolled_one))(controls)),
     }
