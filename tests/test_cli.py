@@ -447,6 +447,33 @@ def test_progress_bars_print_plain_lines_outside_a_terminal():
     assert "3/3" in lines[-1]
 
 
+def test_a_long_nested_bar_reports_in_a_log_after_its_outer_bar(monkeypatch):
+    import io
+    import time
+
+    from sbnc.infra import progress
+
+    monkeypatch.setattr(progress, "NESTED_INTERVAL", 0.05)
+    log = io.StringIO()
+    outer = progress.bar(total=2, desc="self-play", file=log)
+    outer.update()
+    inner = progress.bar(total=3, desc="plan D^2", file=log)
+    for _ in range(3):
+        time.sleep(0.06)
+        inner.update()
+    inner.close()
+    outer.update()
+    outer.close()
+    lines = log.getvalue().splitlines()
+    nested = [line for line in lines if "plan D^2" in line]
+    # No line for the nested bar's opening count; its later counts name the outer bar.
+    assert nested and all(line.startswith("self-play 1/2 > plan D^2:") for line in nested), lines
+    assert not any("0/3" in line for line in nested), nested
+    assert any("3/3" in line for line in nested), nested
+    assert "2/2" in lines[-1] and lines[-1].startswith("self-play"), lines
+    assert "\x1b[" not in log.getvalue() and "\r" not in log.getvalue()
+
+
 def test_progress_in_a_log_has_no_cursor_codes(tmp_path):
     import subprocess
     import sys

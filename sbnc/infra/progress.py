@@ -3,8 +3,10 @@
 On a terminal :func:`bar` is ``tqdm.auto.tqdm``, nested bars and all. Anywhere else (a CI
 log, ``nohup``, a pipe) a redrawn bar turns into noise: carriage returns, and the
 cursor-up codes (``ESC[A``) that tqdm moves nested bars with. There :func:`bar` prints
-plain ASCII status lines instead, one line at most every :data:`LOG_INTERVAL` seconds and
-one at the end, for the outermost open bar only; a bar opened inside it counts silently.
+plain ASCII status lines instead: the outermost open bar one line at most every
+:data:`LOG_INTERVAL` seconds and one at the end. A bar opened inside it stays quiet unless
+it runs long: then it prints a line at most every :data:`NESTED_INTERVAL` seconds, after
+the outer bar's name and count, so that a log shows progress within a long outer step.
 """
 
 from __future__ import annotations
@@ -19,8 +21,11 @@ from tqdm import tqdm as _tqdm
 LOG_INTERVAL = 15.0
 """Seconds between status lines of a bar in a log (not a terminal)."""
 
-_open_in_log = 0
-"""Bars open in log mode (the outermost one prints)."""
+NESTED_INTERVAL = 60.0
+"""Seconds between status lines of a nested bar in a log; a shorter one prints none."""
+
+_open_in_log: list[Any] = []
+"""Bars open in log mode, outermost first."""
 
 
 def _is_terminal(stream: Any) -> bool:
@@ -66,13 +71,27 @@ def log_mode(stream: Any = None) -> bool:
 
 
 class _LogBar(_tqdm):
-    """A tqdm bar of log mode: counts itself out of the open bars when it closes."""
+    """A tqdm bar of log mode: leaves the open bars when it closes.
+
+    A nested one prints nothing when it opens (tqdm would print its 0 count) and names
+    the bar it runs in; its ``mininterval`` keeps it quiet for its first lines' interval.
+    """
+
+    def __init__(self, *args: Any, outer: str = "", **kwargs: Any) -> None:
+        self._outer, self._opened = outer, False
+        super().__init__(*args, **kwargs)
+        self._opened = True
+
+    def display(self, msg: str | None = None, pos: int | None = None) -> None:
+        if self._outer and not self._opened:
+            return None
+        if self._outer and msg is None:
+            msg = f"{self._outer} > {self.__str__()}"
+        return super().display(msg, pos)
 
     def close(self) -> None:
-        global _open_in_log
-        if not getattr(self, "_counted_out", False):
-            self._counted_out = True
-            _open_in_log -= 1
+        # By identity: tqdm's bars compare equal by screen position.
+        _open_in_log[:] = [b for b in _open_in_log if b is not self]
         super().close()
 
 
@@ -80,27 +99,33 @@ def bar(iterable: Iterable | None = None, **kwargs: Any) -> Any:
     """A tqdm progress bar (same arguments) that prints plain lines outside a terminal.
 
     In log mode (see the module doc) ``leave``, ``position``, ``ascii``, ``ncols`` and
-    ``mininterval`` are set here, and a bar opened while another is open is silent.
+    ``mininterval`` are set here; a bar opened while another is open prints only if it
+    runs longer than :data:`NESTED_INTERVAL`.
     """
     if kwargs.get("disable") or not log_mode(kwargs.get("file")):
         from tqdm.auto import tqdm
 
         return tqdm(iterable, **kwargs)
-    global _open_in_log
     stream = kwargs.pop("file", None) or sys.stderr
+    outer = ""
+    if _open_in_log:
+        parent = _open_in_log[0]
+        count = f"{parent.n}/{parent.total}" if parent.total else f"{parent.n}"
+        outer = f"{parent.desc or 'progress'} {count}"
+    interval = NESTED_INTERVAL if outer else LOG_INTERVAL
     kwargs.update(
-        leave=True,
+        leave=not outer,
         position=0,
         ascii=True,
         dynamic_ncols=False,
-        ncols=100,
-        mininterval=LOG_INTERVAL,
-        maxinterval=max(LOG_INTERVAL, kwargs.get("maxinterval", 0.0)),
+        ncols=None if outer else 100,
+        mininterval=interval,
+        maxinterval=max(interval, kwargs.get("maxinterval", 0.0)),
         file=_Lines(stream),
-        disable=_open_in_log > 0,
     )
-    _open_in_log += 1
-    return _LogBar(iterable, **kwargs)
+    opened = _LogBar(iterable, outer=outer, **kwargs)
+    _open_in_log.append(opened)
+    return opened
 
 
 _PLAN_BARS: dict[int, Any] = {}
