@@ -73,8 +73,8 @@ def log_mode(stream: Any = None) -> bool:
 class _LogBar(_tqdm):
     """A tqdm bar of log mode: leaves the open bars when it closes.
 
-    A nested one prints nothing when it opens (tqdm would print its 0 count) and names
-    the bar it runs in; its ``mininterval`` keeps it quiet for its first lines' interval.
+    A nested one prints nothing when it opens (tqdm would print its 0 count), names the
+    bar it runs in, and its ``mininterval`` keeps it quiet until it has run that long.
     """
 
     def __init__(self, *args: Any, outer: str = "", **kwargs: Any) -> None:
@@ -82,7 +82,7 @@ class _LogBar(_tqdm):
         super().__init__(*args, **kwargs)
         self._opened = True
 
-    def display(self, msg: str | None = None, pos: int | None = None) -> None:
+    def display(self, msg: str | None = None, pos: int | None = None) -> bool | None:
         if self._outer and not self._opened:
             return None
         if self._outer and msg is None:
