@@ -49,6 +49,9 @@ from sbnc.tasks.crane import CraneRandomization
 GROUPS = ("train", "ood")
 """Where the evaluation's models come from: the run's training ranges, or its OOD ranges."""
 
+REFIT_STREAM = 0
+"""The stream (of the refit's seed) that orders every refit's minibatches."""
+
 
 def run_config(folder: Path) -> SelfPlayConfig:
     """The run's configuration, rebuilt from its ``summary.json``."""
@@ -70,8 +73,6 @@ def aggregated(folder: Path) -> tuple[Dataset, int]:
     found = []
     while dataset_path(folder, len(found) + 1).exists():
         found.append(load_dataset(dataset_path(folder, len(found) + 1))[0])
-    if not found:
-        raise SystemExit(f"error: {folder} holds no datasets")
     return Dataset.concatenate(found), len(found)
 
 
@@ -93,7 +94,7 @@ def retrain(
         make_optimizer(prior.net, config.learning_rate),
         (inputs[train], data.plans[train]),
         (inputs[val], data.plans[val]),
-        torch.Generator().manual_seed(stream_seed(seed, 1, 0)),
+        torch.Generator().manual_seed(stream_seed(seed, 1, REFIT_STREAM)),
         max_epochs=config.max_epochs,
         batch_size=config.train_batch_size,
         patience=config.patience,
@@ -141,6 +142,8 @@ def main() -> None:
         parser.error("--hidden layer sizes must be positive")
     if not (args.run / "summary.json").is_file():
         parser.error(f"{args.run} has no summary.json")
+    if not dataset_path(args.run, 1).is_file():
+        parser.error(f"{args.run} holds no datasets")
 
     config = run_config(args.run)
     task = get_task(config.task)
