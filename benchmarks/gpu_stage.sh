@@ -15,7 +15,8 @@
 # stages may be shrunk through LATENCY_SAMPLES, LATENCY_BATCH, WARP_SAMPLES,
 # CALIBRATE_SELFPLAY_STATES (default 1024) and MPC_REPEATS. SELFPLAY_RUN names the self-play
 # run folder under runs/ (default paper) that selfplay writes and sim2real reads, and
-# SELFPLAY_ARGS adds selfplay flags (e.g. "--randomize --conditioned").
+# SELFPLAY_ARGS adds selfplay flags (e.g. "--randomize --conditioned"), and WARP_AGREEMENT_ARGS
+# warp_agreement.py flags (e.g. "--graph-modes default").
 set -uo pipefail
 export PYTHONUNBUFFERED=1 NCCL_NVLS_ENABLE=0
 CALIBRATE_SELFPLAY_STATES=${CALIBRATE_SELFPLAY_STATES:-1024}
@@ -110,7 +111,7 @@ for stage in "$@"; do
                  --json "$OUT/res/c_threads.json" ;;
     # Where Warp's rollout leaves MJX's: per-step state and sensor differences, by variant.
     warp-agreement) run capped WARP_AGREEMENT python3 benchmarks/warp_agreement.py --task crane \
-                      --sequences 8 --json "$OUT/res/warp_agreement.json" ;;
+                      --sequences 8 ${WARP_AGREEMENT_ARGS:-} --json "$OUT/res/warp_agreement.json" ;;
     # What re-simulating each returned plan alone costs on MJX (self-play's hot path): the
     # batch-of-one lax.map of open_loop_cost against one vmapped rollout of the same plans.
     resim) run capped RESIM python3 -c "if 1:

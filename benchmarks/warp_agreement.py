@@ -21,10 +21,12 @@ on MuJoCo Warp, through ``MJXBackend.rollout``, in variants that separate the su
 - ``states-alone``: each initial state rolled out in a call of its own, against its row of
   the vmapped ``states`` call;
 - ``velocity-readouts``: where a batch's velocities are lost. From a start with nonzero
-  velocities, the largest |qvel| (and its difference from MJX's) as read three ways: the
-  rollout's recorded trajectory, the scan's final carry, and ten ``mjx.step`` calls unrolled
-  in one vmapped function, without a scan. A readout that equals the start's velocities
-  shows a field passed through, one of zeros a field never written.
+  velocities, the largest |qvel| (and its difference from MJX's) as read four ways: the
+  backend's recorded trajectory, the last of a plain scan's per-step outputs (the
+  backend's loop without its optimization barrier), the scan's final carry, and ten
+  ``mjx.step`` calls unrolled in one vmapped function, without a scan. A readout that
+  equals the start's velocities shows a field passed through, one of zeros a field never
+  written.
 
 All but the last two run once per Warp graph mode of ``--graph-modes`` (``default`` is MJX's
 choice: Warp's own graph capture on a GPU, JAX's on a CPU), since graphs replayed for
@@ -221,7 +223,9 @@ def main(argv: list[str] | None = None) -> int:
     ref_reads = velocity_readouts(MJXBackend(), task, moving, controls)
     for engine in warps:
         reads = attempt(
-            "velocity-readouts", engine, velocity_readouts, warps[engine], task, moving, controls
+            "velocity-readouts",
+            engine,
+            lambda name: velocity_readouts(warps[name], task, moving, controls),
         )
         if reads is None:
             continue
@@ -246,7 +250,7 @@ def main(argv: list[str] | None = None) -> int:
 def velocity_readouts(
     backend: MJXBackend, task: Any, s0: Any, controls: jax.Array, steps: int = 10
 ) -> dict[str, np.ndarray]:
-    """A batch's velocities after ``steps`` steps, read from three places (see the module)."""
+    """A batch's velocities after ``steps`` steps, read from four places (see the module)."""
     controls = controls[:, :steps]
     traj = jax.jit(lambda u: backend.rollout(task, {}, s0, u))(controls)
     if backend.impl == "jax":
@@ -257,9 +261,12 @@ def velocity_readouts(
         model, data0 = _warp_model_and_data(task, backend.graph_mode)
     data0 = data0.replace(qpos=s0.qpos, qvel=s0.qvel)
 
-    def scan_one(ctrl: jax.Array) -> jax.Array:
-        body = lambda d, u: (mjx.step(model, d.replace(ctrl=u)), None)  # noqa: E731
-        return jax.lax.scan(body, data0, ctrl)[0].qvel
+    def scan(ctrl: jax.Array) -> tuple[Any, jax.Array]:
+        def body(d: Any, u: jax.Array) -> tuple[Any, jax.Array]:
+            d = mjx.step(model, d.replace(ctrl=u))
+            return d, d.qvel
+
+        return jax.lax.scan(body, data0, ctrl)
 
     def unrolled_one(ctrl: jax.Array) -> jax.Array:
         data = data0
@@ -269,7 +276,8 @@ def velocity_readouts(
 
     return {
         "trajectory": np.asarray(traj.qvel[:, -1]),
-        "scan_carry": np.asarray(jax.jit(jax.vmap(scan_one))(controls)),
+        "scan_outputs": np.asarray(jax.jit(jax.vmap(lambda c: scan(c)[1][-1]))(controls)),
+        "scan_carry": np.asarray(jax.jit(jax.vmap(lambda c: scan(c)[0].qvel))(controls)),
         "unrolled_steps": np.asarray(jax.jit(jax.vmap(unrolled_one))(controls)),
     }
 

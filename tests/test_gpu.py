@@ -18,13 +18,6 @@ def _costs(backend, task, states=2, sequences=16):
     return np.asarray(jax.block_until_ready(rollout_costs_fn(task, backend, states, sequences)()))
 
 
-@pytest.mark.xfail(
-    reason="on an H100 (MuJoCo 3.17, warp-lang 1.20.1) Warp's crane costs over 2 states x 16 "
-    "sequences were off MJX's by a median of 100%; one state, a batch of states and a batch "
-    "of models each agree with MJX as the C engine does (docs/results.md), so the suspect "
-    "left is controls batched by both vmaps",
-    strict=True,
-)
 def test_warp_runs_twice_and_agrees_with_mjx():
     from mujoco.mjx import warp as mjx_warp
 
@@ -46,11 +39,6 @@ def test_warp_runs_twice_and_agrees_with_mjx():
     assert rel(first, mjx) < 0.1
 
 
-@pytest.mark.xfail(
-    reason="on an H100 (MuJoCo 3.17, warp-lang 1.20.1) every qvel Warp's rollout returns for "
-    "a batch of sequences is 0, while qpos and the sensors follow MJX's (docs/results.md)",
-    strict=True,
-)
 def test_warp_returns_the_velocities_it_simulates():
     from mujoco.mjx import warp as mjx_warp
 

@@ -67,13 +67,16 @@ class MJXBackend:
                 lambda a: jnp.broadcast_to(a, (controls.shape[0], *jnp.shape(a))), params
             )
         data0 = data0.replace(qpos=s0.qpos, qvel=s0.qvel)
+        # On a GPU, Warp's qvel read straight into the scan's output comes back as zeros
+        # while the carry holds the right values; a barrier makes XLA copy the step's result.
+        record = (lambda t: t) if self.impl == "jax" else jax.lax.optimization_barrier
 
         def one(ctrl_seq: jax.Array, p: ModelParams) -> Trajectory:
             m = model.replace(**p)
 
             def body(data: mjx.Data, u: jax.Array) -> tuple[mjx.Data, Trajectory]:
                 data = mjx.step(m, data.replace(ctrl=u))
-                return data, Trajectory(data.qpos, data.qvel, data.sensordata, u)
+                return data, record(Trajectory(data.qpos, data.qvel, data.sensordata, u))
 
             return jax.lax.scan(body, data0, ctrl_seq, unroll=self.unroll)[1]
 
