@@ -28,10 +28,10 @@ on MuJoCo Warp, through ``MJXBackend.rollout``, in variants that separate the su
   equals the start's velocities shows a field passed through, one of zeros a field never
   written.
 
-All but the last two run once per Warp graph mode of ``--graph-modes`` (``default`` is MJX's
-choice: Warp's own graph capture on a GPU, JAX's on a CPU), since graphs replayed for
-matching buffer addresses are the GPU path the CPU never takes. A graph mode that fails to
-run is recorded with its error, and the others go on.
+All but ``alone`` and ``states-alone`` run once per Warp graph mode of ``--graph-modes``
+(``default`` is MJX's choice: Warp's own graph capture on a GPU, JAX's on a CPU), since
+graphs replayed for matching buffer addresses are the GPU path the CPU never takes. A graph
+mode that fails to run is recorded with its error, and the others go on.
 
 For each variant it reports, per physics step, the largest absolute difference of ``qpos``,
 ``qvel`` and ``sensordata`` from MJX's (the first step where each exceeds 1e-3, and the

@@ -67,8 +67,9 @@ class MJXBackend:
                 lambda a: jnp.broadcast_to(a, (controls.shape[0], *jnp.shape(a))), params
             )
         data0 = data0.replace(qpos=s0.qpos, qvel=s0.qvel)
-        # On a GPU, Warp's qvel read straight into the scan's output comes back as zeros
-        # while the carry holds the right values; a barrier makes XLA copy the step's result.
+        # On a GPU, Warp's results read straight into the scan's per-step output can come
+        # back as zeros (qvel did) while the carry holds the right values; a barrier makes
+        # XLA materialise the step's result before it is recorded.
         record = (lambda t: t) if self.impl == "jax" else jax.lax.optimization_barrier
 
         def one(ctrl_seq: jax.Array, p: ModelParams) -> Trajectory:
