@@ -2,13 +2,17 @@
 
 States are planned in chunks of a fixed batch size, one jitted ``plan`` call per chunk
 (the last chunk is padded, so every call has the same shape and compiles once), which
-``plan`` shards over every local device. A dataset is saved as an ``.npz`` file together
-with the planner configuration and the run configuration that produced it, so that a run
-can be audited or re-trained.
+``plan`` shards over every local device. Finished chunks can be kept in a
+:class:`ChunkStore`, so that a run killed in the middle of a long call plans only the
+chunks it had not finished. A dataset is saved as an ``.npz`` file together with the
+planner configuration and the run configuration that produced it, so that a run can be
+audited or re-trained.
 """
 
 from __future__ import annotations
 
+import contextlib
+import hashlib
 import io
 import json
 import zipfile
@@ -21,7 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from learning.prior import Prior, warm_start
-from sbnc.backends import Backend
+from sbnc.backends import Backend, default_backend
 from sbnc.infra.progress import bar
 from sbnc.io.files import write_atomic
 from sbnc.io.outputs import one_line
@@ -43,6 +47,60 @@ class Plans(NamedTuple):
     cost_history: np.ndarray
 
 
+class ChunkStore:
+    """Finished chunks of :func:`plan_states` in a folder, read back instead of re-planned.
+
+    A chunk's file is named by a digest of everything its plan depends on: the task, the
+    planner's configuration and budget, the backend, the platform and device count, and
+    the chunk's states, warm start, models and keys. So a chunk is read back only for
+    byte-identical inputs, whichever call or iteration asks, and a run resumed after a
+    kill ends where an uninterrupted one ends. Files are written atomically; one that
+    cannot be read is planned again.
+
+    Args:
+        folder: where the chunks live (made on the first write).
+    """
+
+    def __init__(self, folder: str | Path) -> None:
+        self.folder = Path(folder)
+
+    def __bool__(self) -> bool:
+        """Whether the folder holds any finished chunk."""
+        return self.folder.is_dir() and any(self.folder.glob("*.npz"))
+
+    @staticmethod
+    def digest(setting: dict[str, Any], arrays: Any) -> str:
+        """The name of the chunk planned with ``setting`` from the leaves of ``arrays``."""
+        h = hashlib.sha256(json.dumps(setting, sort_keys=True).encode())
+        for leaf in jax.tree.leaves(arrays):
+            a = np.asarray(leaf)
+            h.update(f"{a.dtype}{a.shape}".encode())
+            h.update(np.ascontiguousarray(a).tobytes())
+        return h.hexdigest()[:32]
+
+    def get(self, name: str) -> tuple[np.ndarray, ...] | None:
+        """The arrays of chunk ``name``, or None if it is missing or unreadable."""
+        try:
+            with np.load(self.folder / f"{name}.npz", allow_pickle=False) as data:
+                return tuple(data[field] for field in Plans._fields)
+        except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile):
+            return None
+
+    def put(self, name: str, arrays: tuple[np.ndarray, ...]) -> None:
+        """Keep the arrays of chunk ``name``."""
+        buffer = io.BytesIO()
+        np.savez(buffer, **dict(zip(Plans._fields, arrays, strict=True)))
+        self.folder.mkdir(parents=True, exist_ok=True)
+        write_atomic(self.folder / f"{name}.npz", lambda f: f.write(buffer.getbuffer()))
+
+    def clear(self) -> None:
+        """Remove every chunk, and the folder once empty: the calls they belong to are done."""
+        for path in self.folder.glob("*.npz"):
+            path.unlink(missing_ok=True)
+        with contextlib.suppress(OSError):
+            self.folder.rmdir()
+
+
 def plan_states(
     planner: Planner,
     task: Task,
@@ -55,6 +113,7 @@ def plan_states(
     desc: str | None = None,
     devices: Sequence[jax.Device] | None = None,
     params: ModelParams | None = None,
+    store: ChunkStore | None = None,
 ) -> Plans:
     """Plan every state with ``planner`` warm-started from ``prior``, chunk by chunk.
 
@@ -65,20 +124,31 @@ def plan_states(
         s0: initial states, leading batch axis B.
         key: PRNG key, split into one key per state.
         iterations: SBPC iterations T per state.
-        batch_size: states per ``plan`` call.
+        batch_size: states per ``plan`` call; fewer states than that are planned in one
+            call of their own size rather than padded.
         backend: rollout backend; None for the planner's default.
         desc: progress-bar label; None hides the bar.
         devices: the devices each chunk is sharded over (see ``Planner.plan``); default
             every local device. ``batch_size`` need not be a multiple of their number.
         params: model parameters per state (leading axis B) to plan under; None for the
             nominal model f_sim.
+        store: where finished chunks are kept and read back from; None keeps none.
 
     Returns:
         Host arrays with batch axis B.
     """
     total = s0.qpos.shape[0]
+    batch_size = min(batch_size, total)
     # One key per state, so a state's plan does not depend on the chunk it falls in.
     keys = jax.random.split(key, total)
+    setting = {
+        "task": task.name,
+        "planner": planner.config_dict(),
+        "iterations": iterations,
+        "backend": (backend or default_backend()).name,
+        "platform": jax.default_backend(),
+        "devices": len(devices) if devices is not None else jax.local_device_count(),
+    }
     outputs = []
     starts = range(0, total, batch_size)
     for start in bar(starts, desc=desc, disable=desc is None, leave=False):
@@ -87,23 +157,27 @@ def plan_states(
         idx = jnp.asarray(np.where(positions < total, positions, start))
         chunk = jax.tree.map(lambda a, idx=idx: a[idx], s0)
         chunk_params = None if params is None else jax.tree.map(lambda a, idx=idx: a[idx], params)
-        result = planner.plan(
-            task,
-            chunk,
-            warm_start(prior, task, chunk, chunk_params),
-            iterations=iterations,
-            params_batch=chunk_params,
-            backend=backend,
-            keys=keys[idx],
-            devices=devices,
-        )
-        keep = min(batch_size, total - start)
-        outputs.append(
-            jax.tree.map(
-                lambda a, keep=keep: np.asarray(a[:keep]),
-                (result.best_x, result.cost, result.cost_history),
+        x0 = warm_start(prior, task, chunk, chunk_params)
+        name = arrays = None
+        if store is not None:
+            name = store.digest(setting, (chunk, x0, chunk_params, keys[idx]))
+            arrays = store.get(name)
+        if arrays is None:
+            result = planner.plan(
+                task,
+                chunk,
+                x0,
+                iterations=iterations,
+                params_batch=chunk_params,
+                backend=backend,
+                keys=keys[idx],
+                devices=devices,
             )
-        )
+            arrays = tuple(np.asarray(a) for a in (result.best_x, result.cost, result.cost_history))
+            if name is not None:
+                store.put(name, arrays)
+        keep = min(batch_size, total - start)
+        outputs.append(tuple(a[:keep] for a in arrays))
     return Plans(*(np.concatenate(parts) for parts in zip(*outputs, strict=True)))
 
 

@@ -19,10 +19,14 @@ Run folder layout::
     OUT/datasets/dataset_001.npz ...      (D^l with the planner config that made it)
     OUT/tb/                               (per-iteration scalars; tb/epochs: loss curves)
     OUT/summary.json                      (config and every iteration's metrics)
+    OUT/chunks/                           (the unfinished iteration's planned chunks)
 
 ``best.pt`` is the iteration whose prior alone has the lowest held-out cost. Every file
 is written atomically, and every random choice is derived from ``(seed, l)``, so a run
-that is killed and resumed ends bit-for-bit where an uninterrupted run ends.
+that is killed and resumed ends bit-for-bit where an uninterrupted run ends. Within an
+iteration, each planned chunk of states is kept in ``chunks/`` until the iteration's
+checkpoint is written, so a resumed run re-plans only what the killed one had not
+finished (a learning iteration of the ``paper`` preset outlasts one 10-minute GPU job).
 """
 
 from __future__ import annotations
@@ -44,7 +48,14 @@ from learning.checkpoint import (
     save_checkpoint,
 )
 from learning.config import SelfPlayConfig
-from learning.dataset import Dataset, load_dataset, plan_states, save_dataset, validation_mask
+from learning.dataset import (
+    ChunkStore,
+    Dataset,
+    load_dataset,
+    plan_states,
+    save_dataset,
+    validation_mask,
+)
 from learning.heldout import (
     INIT,
     PARAMS,
@@ -116,17 +127,20 @@ class SelfPlay:
         self.planner = config.make_planner()
         self.backend = None if config.backend is None else get_backend(config.backend)
         self.heldout = HeldOut(config, self.task, self._plan, self.backend)
+        self.chunks = ChunkStore(self.out / "chunks")
         self.resumed: dict[str, Any] | None = None
         # Dot files are temporaries a killed write may have left; they are no checkpoints.
-        in_use = self.checkpoints.is_dir() and any(
+        checkpointed = self.checkpoints.is_dir() and any(
             not p.name.startswith(".") for p in self.checkpoints.iterdir()
         )
-        if resume and in_use:
+        # Planned chunks alone (a run killed in its first evaluation) are work to keep too.
+        in_use = checkpointed or bool(self.chunks)
+        if resume and checkpointed:
             self.resume_path = resume_point(self.checkpoints)
             self.resumed = read_checkpoint(self.resume_path)
             check_resumable(self.resumed, self.resume_path, self.task, config)
             check_datasets(self.out, self.task, config, int(self.resumed["iteration"]))
-        elif in_use:
+        elif in_use and not resume:
             raise CheckpointError(
                 f"{self.out} already holds a run; pass --resume to continue it or choose "
                 "another output folder"
@@ -153,6 +167,7 @@ class SelfPlay:
             backend=self.backend,
             desc=desc if self.progress else None,
             params=params,
+            store=self.chunks,
         )
 
     def _save(
@@ -178,6 +193,8 @@ class SelfPlay:
             "history": run_state["history"],
         }
         write_json(self.out / "summary.json", summary)
+        # Every chunk planned so far belongs to this iteration or an earlier one.
+        self.chunks.clear()
 
     def _training_set(self, iteration: int) -> Dataset:
         # Earlier datasets are read back from disk in every run, resumed or not, so the

@@ -135,6 +135,100 @@ def test_killed_run_resumes_to_the_uninterrupted_result(full_run, tmp_path):
     assert [e.step for e in events.Scalars("heldout/prior_cost")] == [0, 1, 2]
 
 
+class KilledError(Exception):
+    """What the planner raises in place of the signal that kills a run."""
+
+
+def count_plans(monkeypatch, planner, kill_at: int | None = None) -> list[int]:
+    """The batch sizes of ``planner``'s ``plan`` calls; call ``kill_at`` raises KilledError."""
+    plan, sizes = type(planner).plan, []
+
+    def counted(self, task, s0, *args, **kwargs):
+        if kill_at is not None and len(sizes) + 1 == kill_at:
+            raise KilledError
+        sizes.append(int(s0.qpos.shape[0]))
+        return plan(self, task, s0, *args, **kwargs)
+
+    monkeypatch.setattr(type(planner), "plan", counted)
+    return sizes
+
+
+# TINY's plan calls, in order: l = 0's evaluation (held-out, then out-of-distribution f_real,
+# one call of 16 states each), then per iteration D^l (two chunks of 16) and its evaluation.
+CALLS = [16, 16] + [16, 16, 16, 16] * TINY.learning_iterations
+
+
+@pytest.mark.parametrize("kill_at", [2, 4], ids=["in the first evaluation", "in the middle of D^1"])
+def test_a_run_killed_inside_an_iteration_replans_only_the_chunks_it_had_not_finished(
+    full_run, tmp_path, monkeypatch, kill_at
+):
+    out, summary = full_run
+    killed = count_plans(monkeypatch, TINY.make_planner(), kill_at)
+    with pytest.raises(KilledError):
+        run_selfplay(TINY, tmp_path, progress=False)
+    assert killed == CALLS[: kill_at - 1]
+    # The chunk planned since the last checkpoint is kept (l = 0's were done with at iter_000).
+    assert len(list((tmp_path / "chunks").glob("*.npz"))) == 1
+    if kill_at == 2:
+        # Nothing but a planned chunk is in the folder: still work a fresh start would lose.
+        assert not (tmp_path / "checkpoints").exists()
+        with pytest.raises(CheckpointError, match="--resume"):
+            SelfPlay(TINY, tmp_path)
+    monkeypatch.undo()
+    resumed_calls = count_plans(monkeypatch, TINY.make_planner())
+    resumed = run_selfplay(TINY, tmp_path, resume=True, progress=False)
+    # The call the kill cut and every one after it; the chunk before it is read back.
+    assert resumed_calls == CALLS[kill_at - 1 :]
+    a = read_checkpoint(out / "checkpoints" / "latest.pt")
+    b = read_checkpoint(tmp_path / "checkpoints" / "latest.pt")
+    assert tensors_equal(a["model"], b["model"])
+    assert untimed(resumed["history"]) == untimed(summary["history"])
+    for i in (1, 2):
+        name = f"datasets/dataset_{i:03d}.npz"
+        np.testing.assert_array_equal(
+            load_dataset(out / name)[0].plans, load_dataset(tmp_path / name)[0].plans
+        )
+    assert not (tmp_path / "chunks").exists()
+
+
+def test_a_chunk_is_read_back_only_for_the_same_inputs_and_a_damaged_one_is_replanned(
+    tmp_path, monkeypatch
+):
+    from learning.dataset import ChunkStore, plan_states
+
+    task, planner = get_task("pendulum"), TINY.make_planner()
+    s0 = task.sample_initial_states(jax.random.PRNGKey(0), 6)
+    store = ChunkStore(tmp_path / "chunks")
+    calls = count_plans(monkeypatch, planner)
+
+    def plan(states=s0, key=0, iterations=3, store=store):
+        return plan_states(
+            planner, task, None, states, jax.random.PRNGKey(key), iterations, 4, store=store
+        )
+
+    def assert_same(a, b):
+        for x, y in zip(a, b, strict=True):
+            np.testing.assert_array_equal(x, y)
+
+    first = plan()
+    assert calls == [4, 4] and len(first.cost) == 6
+    names = sorted(p.name for p in store.folder.glob("*.npz"))
+    assert len(names) == 2
+    assert_same(plan(), first)
+    assert calls == [4, 4]
+    plan(key=1)
+    plan(iterations=4)
+    assert calls == [4] * 6 and len(list(store.folder.glob("*.npz"))) == 6
+    (store.folder / names[0]).write_bytes((store.folder / names[0]).read_bytes()[:100])
+    assert_same(plan(), first)
+    assert calls == [4] * 7
+    store.clear()
+    assert not store and not store.folder.exists()
+    # Fewer states than a batch are planned in one call of their own size, not padded.
+    fewer = plan(states=jax.tree.map(lambda a: a[:3], s0), store=None)
+    assert calls[-1] == 3 and len(fewer.cost) == 3 and not store
+
+
 def test_resumed_event_file_replays_after_the_killed_ones(tmp_path):
     from torch.utils.tensorboard import SummaryWriter
 
