@@ -4,8 +4,9 @@
 # The device image has JAX/PyTorch but no MuJoCo: wheels come from .whl/ (see README there).
 # A lent machine runs one command for at most 10 minutes, so the self-play run lives in
 # runs/paper (ignored by git) and resumes there: carry runs/paper to continue it on a fresh
-# machine. Each stage may be capped with LIMIT_<STAGE> seconds (e.g. LIMIT_SELFPLAY=530);
-# "pack" bundles $OUT/res into one archive (the device returns at most 8 files).
+# machine (its chunks/ keeps what a call cut mid-iteration had planned). Each stage may
+# be capped with LIMIT_<STAGE> seconds (e.g. LIMIT_SELFPLAY=530); "pack" bundles $OUT/res
+# into one archive (the device returns at most 8 files).
 # table1-resume continues a Table I sweep from .gpu/table1-TASK/partial.json (carry .gpu);
 # table1-wide does the same for the equal-wall-clock sweeps (.gpu/table1-TASK-wide/).
 # warp-install unpacks warp-lang into /tmp/site from WARP_PARTS: its wheel (150 MB, less
