@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Runs one stage of the GPU measurements on the lent device machine (docs/results.md).
 # Usage (on the device, from the repo root): bash benchmarks/gpu_stage.sh STAGE...
-# The device image has JAX/PyTorch but no MuJoCo: wheels come from .whl/ (see README there).
+# The device image has JAX/PyTorch but no MuJoCo: its wheels come from .whl/ and Warp's from
+# .warp/, both built here by benchmarks/gpu_carry.sh (which says how to carry them).
 # A lent machine runs one command for at most 10 minutes, so the self-play run lives in
 # runs/paper (ignored by git) and resumes there: carry runs/paper to continue it on a fresh
 # machine (its chunks/ keeps what a call cut mid-iteration had planned). Each stage may

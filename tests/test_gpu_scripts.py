@@ -1,0 +1,40 @@
+"""The shell scripts that prepare and run the GPU measurements: they parse, and refuse bad input."""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+SCRIPTS = ("gpu_stage.sh", "gpu_carry.sh")
+
+needs_bash = pytest.mark.skipif(shutil.which("bash") is None, reason="bash is not installed")
+
+
+@needs_bash
+@pytest.mark.parametrize("script", SCRIPTS)
+def test_script_parses(script: str) -> None:
+    done = subprocess.run(
+        ["bash", "-n", str(REPO / "benchmarks" / script)], capture_output=True, text=True
+    )
+    assert done.returncode == 0, done.stderr
+
+
+@needs_bash
+def test_carry_refuses_an_unknown_part_before_touching_anything(tmp_path: Path) -> None:
+    # A copy, so that the check cannot remove this checkout's .whl/ or .warp/.
+    (tmp_path / "benchmarks").mkdir()
+    shutil.copy(REPO / "benchmarks" / "gpu_carry.sh", tmp_path / "benchmarks")
+    (tmp_path / ".whl").mkdir()
+    (tmp_path / ".whl" / "kept.whl").write_text("x")
+    done = subprocess.run(
+        ["bash", str(tmp_path / "benchmarks" / "gpu_carry.sh"), "whl", "wheels"],
+        capture_output=True,
+        text=True,
+    )
+    assert done.returncode == 2
+    assert done.stderr.strip().splitlines() == ["gpu_carry.sh: unknown part 'wheels' (whl or warp)"]
+    assert (tmp_path / ".whl" / "kept.whl").read_text() == "x"
