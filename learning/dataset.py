@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import contextlib
 import hashlib
-import io
 import json
 import zipfile
 from collections.abc import Sequence
@@ -27,7 +26,7 @@ import numpy as np
 from learning.prior import Prior, warm_start
 from sbnc.backends import Backend, default_backend
 from sbnc.infra.progress import bar
-from sbnc.io.files import write_atomic
+from sbnc.io.files import write_npz
 from sbnc.io.outputs import one_line
 from sbnc.planners import Planner
 from sbnc.tasks import ModelParams, SimState, Task
@@ -88,10 +87,7 @@ class ChunkStore:
 
     def put(self, name: str, arrays: tuple[np.ndarray, ...]) -> None:
         """Keep the arrays of chunk ``name``."""
-        buffer = io.BytesIO()
-        np.savez(buffer, **dict(zip(Plans._fields, arrays, strict=True)))
-        self.folder.mkdir(parents=True, exist_ok=True)
-        write_atomic(self.folder / f"{name}.npz", lambda f: f.write(buffer.getbuffer()))
+        write_npz(self.folder / f"{name}.npz", **dict(zip(Plans._fields, arrays, strict=True)))
 
     def clear(self) -> None:
         """Remove every chunk, and the folder once empty: the calls they belong to are done."""
@@ -279,9 +275,7 @@ def save_dataset(path: str | Path, dataset: Dataset, meta: dict[str, Any]) -> No
         ValueError: if the samples are not fit to train on; nothing is written then.
     """
     check_dataset(dataset, str(path))
-    buffer = io.BytesIO()
-    np.savez(buffer, **dataset._asdict(), meta=np.array(json.dumps(meta)))
-    write_atomic(path, lambda f: f.write(buffer.getbuffer()))
+    write_npz(path, **dataset._asdict(), meta=np.array(json.dumps(meta)))
 
 
 def load_dataset(path: str | Path, task: Task | None = None) -> tuple[Dataset, dict[str, Any]]:

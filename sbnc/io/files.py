@@ -18,6 +18,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import IO, Any
 
+import numpy as np
+
 
 def temporary_path(path: str | Path) -> Path:
     """Where :func:`write_atomic` writes ``path``'s content before renaming it.
@@ -75,6 +77,11 @@ def write_text(path: str | Path, text: str) -> None:
     """Write ``text`` (UTF-8) atomically, creating parent folders."""
     data = text.encode()
     write_atomic(path, lambda f: f.write(data))
+
+
+def write_npz(path: str | Path, **arrays: Any) -> None:
+    """Write ``arrays`` as an uncompressed ``.npz`` file, atomically, creating parent folders."""
+    write_atomic(path, lambda f: np.savez(f, **arrays))
 
 
 def finite_or_none(value: Any) -> Any:
