@@ -18,7 +18,7 @@
 # CALIBRATE_SELFPLAY_STATES (default 1024) and MPC_REPEATS. SELFPLAY_RUN names the self-play
 # run folder under runs/ (default paper) that selfplay writes and sim2real reads, and
 # SELFPLAY_ARGS adds selfplay flags (e.g. "--randomize --conditioned"), and WARP_AGREEMENT_ARGS
-# warp_agreement.py flags (e.g. "--graph-modes default").
+# warp_agreement.py flags (e.g. "--graph-modes default --variants velocity-readouts").
 set -uo pipefail
 export PYTHONUNBUFFERED=1 NCCL_NVLS_ENABLE=0
 CALIBRATE_SELFPLAY_STATES=${CALIBRATE_SELFPLAY_STATES:-1024}

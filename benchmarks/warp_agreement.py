@@ -41,6 +41,7 @@ trajectory costs.
 
 Usage (with warp-lang installed; on a CPU it runs Warp's CPU kernels):
     python benchmarks/warp_agreement.py --task crane --sequences 8 --json warp_agreement.json
+    python benchmarks/warp_agreement.py --graph-modes default --variants velocity-readouts
 """
 
 from __future__ import annotations
@@ -64,6 +65,19 @@ from sbnc.tasks.crane import EulerCrane
 
 FIELDS = ("qpos", "qvel", "sensordata")
 THRESHOLD = 1e-3
+VARIANTS = (
+    "plain",
+    "params",
+    "euler",
+    "states",
+    "states-shared",
+    "states-controls",
+    "costs-fn",
+    "alone",
+    "states-alone",
+    "velocity-readouts",
+)
+"""The module's variants (``euler`` on the crane only), in the order they run."""
 
 
 def departure(ref: Any, other: Any) -> dict[str, Any]:
@@ -94,9 +108,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--graph-modes", nargs="+", default=["default", "NONE", "JAX"], help="Warp graph modes"
     )
+    parser.add_argument(
+        "--variants", nargs="+", choices=VARIANTS, default=list(VARIANTS), help="default: all"
+    )
     parser.add_argument("--json", default=None)
     args = parser.parse_args(argv)
     require_warp()
+    chosen = set(args.variants)
 
     task = get_task(args.task)
     controls = random_controls(task, jax.random.PRNGKey(args.seed), args.sigma, args.sequences)
@@ -111,6 +129,7 @@ def main(argv: list[str] | None = None) -> int:
     variants = {"plain": (task, {}), "params": (task, task.nominal_params())}
     if args.task == "crane":
         variants["euler"] = (EulerCrane(), {})
+    variants = {name: variant for name, variant in variants.items() if name in chosen}
     rows: list[dict[str, Any]] = []
 
     def record(row: dict[str, Any]) -> None:
@@ -188,6 +207,8 @@ def main(argv: list[str] | None = None) -> int:
         ("states-shared", {}, controls),
         ("states-controls", batched_params, per_state),
     ):
+        if variant not in chosen:
+            continue
         ref = roll_states("mjx", starts, params, ctrl)
         for engine in warps:
             compare(variant, engine, ref, roll_states, starts, params, ctrl)
@@ -196,29 +217,35 @@ def main(argv: list[str] | None = None) -> int:
         """The GPU test's (states, sequences) costs on ``engine``."""
         return np.asarray(rollout_costs_fn(task, engines[engine], args.states, args.sequences)())
 
-    ref_costs = costs_fn("mjx")
-    for engine in warps:
-        costs = attempt("costs-fn", engine, costs_fn)
-        if costs is None:
-            continue
-        record(
-            dict(
-                variant="costs-fn",
-                engine=engine,
-                cost_mjx=ref_costs.ravel().tolist(),
-                cost_warp=costs.ravel().tolist(),
-                cost_rel_diff=rel_diff(costs, ref_costs).ravel().tolist(),
+    if "costs-fn" in chosen:
+        ref_costs = costs_fn("mjx")
+        for engine in warps:
+            costs = attempt("costs-fn", engine, costs_fn)
+            if costs is None:
+                continue
+            record(
+                dict(
+                    variant="costs-fn",
+                    engine=engine,
+                    cost_mjx=ref_costs.ravel().tolist(),
+                    cost_warp=costs.ravel().tolist(),
+                    cost_rel_diff=rel_diff(costs, ref_costs).ravel().tolist(),
+                )
             )
-        )
     first = next(iter(warps))
-    batched = roll(first, {}, controls)
-    alone = joined(roll(first, {}, controls[i : i + 1]) for i in range(args.sequences))
-    record(dict(variant="alone", engine=first, departure=departure(batched, alone)))
-    together = roll_states(first, starts, batched_params)
-    each = joined(roll_states(first, *row(i, (starts, batched_params))) for i in range(args.states))
-    record(
-        dict(variant="states-alone", engine=first, departure=departure(flat(together), flat(each)))
-    )
+    if "alone" in chosen:
+        batched = roll(first, {}, controls)
+        alone = joined(roll(first, {}, controls[i : i + 1]) for i in range(args.sequences))
+        record(dict(variant="alone", engine=first, departure=departure(batched, alone)))
+    if "states-alone" in chosen:
+        together = roll_states(first, starts, batched_params)
+        each = joined(
+            roll_states(first, *row(i, (starts, batched_params))) for i in range(args.states)
+        )
+        gap = departure(flat(together), flat(each))
+        record(dict(variant="states-alone", engine=first, departure=gap))
+    if "velocity-readouts" not in chosen:
+        return 0
     moving = s0._replace(qvel=jnp.full_like(s0.qvel, 0.5))
     ref_reads = velocity_readouts(MJXBackend(), task, moving, controls)
     for engine in warps:

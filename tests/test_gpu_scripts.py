@@ -1,9 +1,12 @@
-"""The shell scripts that prepare and run the GPU measurements: they parse, and refuse bad input."""
+"""The scripts that prepare and run the GPU measurements: they parse, refuse bad input, and run
+what they are asked for."""
 
 from __future__ import annotations
 
+import json
 import shutil
 import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -38,3 +41,34 @@ def test_carry_refuses_an_unknown_part_before_touching_anything(tmp_path: Path) 
     assert done.returncode == 2
     assert done.stderr.strip().splitlines() == ["gpu_carry.sh: unknown part 'wheels' (whl or warp)"]
     assert (tmp_path / ".whl" / "kept.whl").read_text() == "x"
+
+
+def _warp_installed() -> bool:
+    from mujoco.mjx import warp as mjx_warp
+
+    return bool(mjx_warp.WARP_INSTALLED)
+
+
+@pytest.mark.skipif(not _warp_installed(), reason="warp-lang is not installed")
+def test_warp_agreement_runs_only_the_variants_asked_for(tmp_path: Path) -> None:
+    out = tmp_path / "rows.json"
+    done = subprocess.run(
+        [
+            sys.executable,
+            str(REPO / "benchmarks" / "warp_agreement.py"),
+            "--graph-modes",
+            "default",
+            "--sequences",
+            "2",
+            "--variants",
+            "alone",
+            "--json",
+            str(out),
+        ],
+        capture_output=True,
+        text=True,
+    )
+    assert done.returncode == 0, done.stderr
+    rows = json.loads(out.read_text())["rows"]
+    assert [row["variant"] for row in rows] == ["alone"]
+    assert rows[0]["departure"]["qvel"]["at_last"] == 0.0
