@@ -108,13 +108,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--graph-modes", nargs="+", default=["default", "NONE", "JAX"], help="Warp graph modes"
     )
-    parser.add_argument(
-        "--variants", nargs="+", choices=VARIANTS, default=list(VARIANTS), help="default: all"
-    )
+    parser.add_argument("--variants", nargs="+", choices=VARIANTS, help="default: all")
     parser.add_argument("--json", default=None)
     args = parser.parse_args(argv)
+    if args.variants and "euler" in args.variants and args.task != "crane":
+        parser.error("--variants euler: only the crane has an Euler variant")
     require_warp()
-    chosen = set(args.variants)
+    chosen = set(args.variants or VARIANTS)
 
     task = get_task(args.task)
     controls = random_controls(task, jax.random.PRNGKey(args.seed), args.sigma, args.sequences)

@@ -43,6 +43,11 @@ def test_carry_refuses_an_unknown_part_before_touching_anything(tmp_path: Path) 
     assert (tmp_path / ".whl" / "kept.whl").read_text() == "x"
 
 
+def _warp_agreement(*args: str) -> subprocess.CompletedProcess:
+    script = REPO / "benchmarks" / "warp_agreement.py"
+    return subprocess.run([sys.executable, str(script), *args], capture_output=True, text=True)
+
+
 def _warp_installed() -> bool:
     from mujoco.mjx import warp as mjx_warp
 
@@ -52,23 +57,17 @@ def _warp_installed() -> bool:
 @pytest.mark.skipif(not _warp_installed(), reason="warp-lang is not installed")
 def test_warp_agreement_runs_only_the_variants_asked_for(tmp_path: Path) -> None:
     out = tmp_path / "rows.json"
-    done = subprocess.run(
-        [
-            sys.executable,
-            str(REPO / "benchmarks" / "warp_agreement.py"),
-            "--graph-modes",
-            "default",
-            "--sequences",
-            "2",
-            "--variants",
-            "alone",
-            "--json",
-            str(out),
-        ],
-        capture_output=True,
-        text=True,
+    done = _warp_agreement(
+        "--graph-modes", "default", "--sequences", "2", "--variants", "alone", "--json", str(out)
     )
     assert done.returncode == 0, done.stderr
     rows = json.loads(out.read_text())["rows"]
     assert [row["variant"] for row in rows] == ["alone"]
     assert rows[0]["departure"]["qvel"]["at_last"] == 0.0
+
+
+def test_warp_agreement_refuses_a_variant_the_task_lacks() -> None:
+    done = _warp_agreement("--task", "cube", "--variants", "euler")
+    assert done.returncode == 2
+    last = done.stderr.strip().splitlines()[-1]
+    assert last.endswith("--variants euler: only the crane has an Euler variant")
