@@ -11,7 +11,8 @@
 # table1-resume continues a Table I sweep from .gpu/table1-TASK/partial.json (carry .gpu);
 # table1-wide does the same for the equal-wall-clock sweeps (.gpu/table1-TASK-wide/).
 # warp-install unpacks warp-lang into /tmp/site from WARP_PARTS: its wheel (150 MB, less
-# warp/examples and the CPU-only warp/bin/warp-clang.so) as tar | xz, split to fit two calls.
+# warp/examples and the CPU-only warp/bin/warp-clang.so) as tar | xz, in parts that each fit a
+# call beside the tree (benchmarks/gpu_carry.sh).
 # kernels, calibrate, warp, c-threads, warp-agreement and mpc-auto measure the backends (auto's choice, Warp, MJX's
 # kernels per step); calibrate keeps its cache in $OUT/res/cache. Sizes of the latency
 # stages may be shrunk through LATENCY_SAMPLES, LATENCY_BATCH, WARP_SAMPLES,
@@ -59,7 +60,7 @@ for stage in "$@"; do
     # MJX on this device against the C engine on the host: batch-shape invariance and costs.
     engine-agreement) run capped ENGINE python3 benchmarks/engine_agreement.py --sequences 64 \
                         --sigmas 0.1 0.3 1.0 --json "$OUT/res/engine_agreement_gpu.json" ;;
-    # Warp from two carried parts of its wheel's xz tarball (WARP_PARTS, in order).
+    # Warp from the carried parts of its wheel's xz tarball (WARP_PARTS, in order).
     warp-install) cat $WARP_PARTS | xz -d | tar -x -C /tmp/site && python3 -c "import warp; print('warp', warp.__version__)" ;;
     selfplay) run capped SELFPLAY python3 -m sbnc_cli selfplay --task crane --preset paper \
                 --out "runs/$SELFPLAY_RUN" --resume ${SELFPLAY_ARGS:-} \
