@@ -157,7 +157,7 @@ PRESETS: dict[str, SelfPlayConfig] = {
     # Two CPU cores, about 15 minutes: quick with the quick evaluation's own search for the
     # dataset plans (N = 32, T = 40) and 5 x 384 states, conditioned on the model and planned
     # over the wide ranges, so that outside the published ranges the prior alone is close to
-    # pi_SBPC (checkpoints/crane_prior_conditioned.pt is this run with N = 128, T = 60, seed 0).
+    # pi_SBPC.
     "robust": dataclasses.replace(
         _QUICK,
         num_samples=32,

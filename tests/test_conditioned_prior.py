@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import dataclasses
+import shlex
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -217,10 +219,18 @@ def test_the_shipped_conditioned_prior_plans_for_the_model_it_is_given():
     prior = load_prior("checkpoints/crane_prior_conditioned.pt", crane)
     checkpoint = read_checkpoint("checkpoints/crane_prior_conditioned.pt")
     assert prior.param_dim == crane.param_dim
-    # Its provenance, as checkpoints/README.md says: the robust preset's run, seed 0, with
-    # the evaluation's N = 128 and T = 60 planner iterations.
-    shipped = dataclasses.replace(preset("robust", seed=0), num_samples=128, planner_iterations=60)
-    assert checkpoint["config"] == shipped.to_dict()
+    # Its provenance, as checkpoints/README.md says: the README's command for it, which
+    # reproduces the stored configuration field for field.
+    from sbnc_cli import build_parser
+    from sbnc_cli.selfplay import COMMAND as SELFPLAY
+
+    readme = Path(__file__).resolve().parents[1] / "README.md"
+    (command,) = [
+        line for line in readme.read_text().splitlines() if "runs/conditioned-paper" in line
+    ]
+    args = build_parser().parse_args(shlex.split(command)[1:])
+    assert checkpoint["config"] == SELFPLAY.config(args).to_dict()
+    assert checkpoint["iteration"] == 5 and checkpoint["hidden"] == [256, 256]
     s0 = crane.sample_initial_states(jax.random.PRNGKey(3), 8)
     light, heavy = (
         warm_start(
