@@ -3,8 +3,12 @@
 from __future__ import annotations
 
 import csv
+import gzip
 import json
+import subprocess
+import sys
 from dataclasses import asdict
+from pathlib import Path
 
 import jax
 import numpy as np
@@ -326,3 +330,44 @@ def test_summary_reads_iterations_on_the_mean_curve_and_per_run():
     # pi_LM beats its run's pi_SBPC in one run of three: the median run never does.
     assert rows["pi_LM"]["median_run_iterations_to_pi_SBPC_final"] is None
     assert rows["pi_SBPC+LM"]["final_cost"] == pytest.approx(4.0)
+
+
+def _paired(*args: str) -> subprocess.CompletedProcess:
+    script = Path(__file__).resolve().parents[1] / "benchmarks" / "sim2real_paired.py"
+    return subprocess.run(
+        [sys.executable, str(script), *args], capture_output=True, text=True, timeout=120
+    )
+
+
+def test_paired_differences_of_two_runs_on_the_same_cells(tmp_path):
+    config = {"checkpoint": "a.pt", "models": 2, "states": 2, "seed": 1000, "planner": "sbnc"}
+    lm_new, lm_old = [[1.0, 2.0], [3.0, 4.0]], [[1.5, 1.5], [3.5, 4.5]]
+    sbpc = [[2.0, 2.0], [2.0, 2.0]]
+    new = {"config": config, "final_all": {"pi_LM": lm_new, "pi_SBPC": sbpc}}
+    old = {
+        "config": {**config, "checkpoint": "b.pt"},
+        "final_all": {"pi_LM": lm_old, "pi_SBPC": sbpc},
+    }
+    with gzip.open(tmp_path / "new.json.gz", "wt") as f:
+        json.dump(new, f)
+    (tmp_path / "old.json").write_text(json.dumps(old))
+    out = tmp_path / "paired.json"
+    done = _paired(str(tmp_path / "new.json.gz"), str(tmp_path / "old.json"), "--json", str(out))
+    assert done.returncode == 0, done.stderr
+    rows = {r["policy"]: r for r in json.loads(out.read_text())["rows"]}
+    diff = np.asarray(lm_new).ravel() - np.asarray(lm_old).ravel()  # -0.5, 0.5, -0.5, -0.5
+    assert rows["pi_LM"]["mean_difference"] == pytest.approx(diff.mean())
+    assert rows["pi_LM"]["ci95"] == pytest.approx(1.96 * diff.std(ddof=1) / 2)
+    assert (rows["pi_LM"]["new_lower"], rows["pi_LM"]["runs"]) == (3, 4)
+    assert rows["pi_SBPC"]["mean_difference"] == 0 and rows["pi_SBPC"]["new_lower"] == 0
+    assert "| pi_LM | 2.5 | 2.75 |" in done.stdout
+    # Runs on other cells do not pair: one line, exit 2, nothing written.
+    (tmp_path / "other.json").write_text(json.dumps({**old, "config": {**config, "seed": 7}}))
+    out.unlink()
+    done = _paired(str(tmp_path / "new.json.gz"), str(tmp_path / "other.json"), "--json", str(out))
+    assert done.returncode == 2 and not out.exists()
+    assert done.stderr.strip().splitlines() == [
+        "sim2real_paired.py: the runs are not on the same cells (they differ in seed)"
+    ]
+    done = _paired(str(tmp_path / "missing.json"), str(tmp_path / "old.json"))
+    assert done.returncode == 2 and "missing.json: not a readable JSON file" in done.stderr
