@@ -6,12 +6,11 @@ from __future__ import annotations
 import json
 import shutil
 import subprocess
-import sys
 from pathlib import Path
 
 import pytest
+from benchmark_scripts import REPO, run_benchmark
 
-REPO = Path(__file__).resolve().parents[1]
 SCRIPTS = ("gpu_stage.sh", "gpu_carry.sh")
 
 needs_bash = pytest.mark.skipif(shutil.which("bash") is None, reason="bash is not installed")
@@ -43,11 +42,6 @@ def test_carry_refuses_an_unknown_part_before_touching_anything(tmp_path: Path) 
     assert (tmp_path / ".whl" / "kept.whl").read_text() == "x"
 
 
-def _warp_agreement(*args: str) -> subprocess.CompletedProcess:
-    script = REPO / "benchmarks" / "warp_agreement.py"
-    return subprocess.run([sys.executable, str(script), *args], capture_output=True, text=True)
-
-
 def _warp_installed() -> bool:
     from mujoco.mjx import warp as mjx_warp
 
@@ -57,8 +51,16 @@ def _warp_installed() -> bool:
 @pytest.mark.skipif(not _warp_installed(), reason="warp-lang is not installed")
 def test_warp_agreement_runs_only_the_variants_asked_for(tmp_path: Path) -> None:
     out = tmp_path / "rows.json"
-    done = _warp_agreement(
-        "--graph-modes", "default", "--sequences", "2", "--variants", "alone", "--json", str(out)
+    done = run_benchmark(
+        "warp_agreement.py",
+        "--graph-modes",
+        "default",
+        "--sequences",
+        "2",
+        "--variants",
+        "alone",
+        "--json",
+        str(out),
     )
     assert done.returncode == 0, done.stderr
     rows = json.loads(out.read_text())["rows"]
@@ -67,7 +69,7 @@ def test_warp_agreement_runs_only_the_variants_asked_for(tmp_path: Path) -> None
 
 
 def test_warp_agreement_refuses_a_variant_the_task_lacks() -> None:
-    done = _warp_agreement("--task", "cube", "--variants", "euler")
+    done = run_benchmark("warp_agreement.py", "--task", "cube", "--variants", "euler")
     assert done.returncode == 2
     last = done.stderr.strip().splitlines()[-1]
     assert last.endswith("--variants euler: only the crane has an Euler variant")

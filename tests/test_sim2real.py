@@ -5,15 +5,13 @@ from __future__ import annotations
 import csv
 import gzip
 import json
-import subprocess
-import sys
 from dataclasses import asdict
-from pathlib import Path
 
 import jax
 import numpy as np
 import pytest
 import torch
+from benchmark_scripts import run_benchmark
 
 from learning import Prior
 from learning.checkpoint import make_checkpoint, save_checkpoint
@@ -332,13 +330,6 @@ def test_summary_reads_iterations_on_the_mean_curve_and_per_run():
     assert rows["pi_SBPC+LM"]["final_cost"] == pytest.approx(4.0)
 
 
-def _paired(*args: str) -> subprocess.CompletedProcess:
-    script = Path(__file__).resolve().parents[1] / "benchmarks" / "sim2real_paired.py"
-    return subprocess.run(
-        [sys.executable, str(script), *args], capture_output=True, text=True, timeout=120
-    )
-
-
 def test_paired_differences_of_two_runs_on_the_same_cells(tmp_path):
     config = {"checkpoint": "a.pt", "models": 2, "states": 2, "seed": 1000, "planner": "sbnc"}
     lm_new, lm_old = [[1.0, 2.0], [3.0, 4.0]], [[1.5, 1.5], [3.5, 4.5]]
@@ -352,7 +343,13 @@ def test_paired_differences_of_two_runs_on_the_same_cells(tmp_path):
         json.dump(new, f)
     (tmp_path / "old.json").write_text(json.dumps(old))
     out = tmp_path / "paired.json"
-    done = _paired(str(tmp_path / "new.json.gz"), str(tmp_path / "old.json"), "--json", str(out))
+    done = run_benchmark(
+        "sim2real_paired.py",
+        str(tmp_path / "new.json.gz"),
+        str(tmp_path / "old.json"),
+        "--json",
+        str(out),
+    )
     assert done.returncode == 0, done.stderr
     rows = {r["policy"]: r for r in json.loads(out.read_text())["rows"]}
     diff = np.asarray(lm_new).ravel() - np.asarray(lm_old).ravel()  # -0.5, 0.5, -0.5, -0.5
@@ -364,10 +361,18 @@ def test_paired_differences_of_two_runs_on_the_same_cells(tmp_path):
     # Runs on other cells do not pair: one line, exit 2, nothing written.
     (tmp_path / "other.json").write_text(json.dumps({**old, "config": {**config, "seed": 7}}))
     out.unlink()
-    done = _paired(str(tmp_path / "new.json.gz"), str(tmp_path / "other.json"), "--json", str(out))
+    done = run_benchmark(
+        "sim2real_paired.py",
+        str(tmp_path / "new.json.gz"),
+        str(tmp_path / "other.json"),
+        "--json",
+        str(out),
+    )
     assert done.returncode == 2 and not out.exists()
     assert done.stderr.strip().splitlines() == [
         "sim2real_paired.py: the runs are not on the same cells (they differ in seed)"
     ]
-    done = _paired(str(tmp_path / "missing.json"), str(tmp_path / "old.json"))
+    done = run_benchmark(
+        "sim2real_paired.py", str(tmp_path / "missing.json"), str(tmp_path / "old.json")
+    )
     assert done.returncode == 2 and "missing.json: not a readable JSON file" in done.stderr
