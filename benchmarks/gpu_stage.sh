@@ -8,7 +8,8 @@
 # machine (its chunks/ keeps what a call cut mid-iteration had planned). Each stage may
 # be capped with LIMIT_<STAGE> seconds (e.g. LIMIT_SELFPLAY=530); "pack" bundles $OUT/res
 # into one archive (the device returns at most 8 files).
-# table1-resume continues a Table I sweep from .gpu/table1-TASK/partial.json (carry .gpu);
+# table1-resume continues a Table I sweep from .gpu/table1-TASK/partial.json and, inside the
+# planner a call cut, from its partial_state.npz (carry .gpu);
 # table1-wide does the same for the equal-wall-clock sweeps (.gpu/table1-TASK-wide/).
 # warp-install unpacks warp-lang into /tmp/site from WARP_PARTS: its wheel (150 MB, less
 # warp/examples and the CPU-only warp/bin/warp-clang.so) as tar | xz, in parts that each fit a
@@ -37,11 +38,11 @@ sbnc() { python3 -m sbnc_cli "$@"; }
 # capped NAME CMD...: CMD (a program, not a shell function) under LIMIT_NAME seconds.
 capped() { local var="LIMIT_$1"; shift; timeout -k 10 "${!var:-100000}" "$@"; }
 # table1_resumed NAME TASK ARGS...: a Table I sweep into $OUT/res/NAME, resumed from
-# .gpu/NAME/partial.json where one was carried, under LIMIT_TABLE1.
+# .gpu/NAME/partial.json and partial_state.npz where they were carried, under LIMIT_TABLE1.
 table1_resumed() {
   local name=$1 task=$2; shift 2
   mkdir -p "$OUT/res/$name"
-  cp ".gpu/$name/partial.json" "$OUT/res/$name/" 2>/dev/null
+  cp ".gpu/$name/partial.json" ".gpu/$name/partial_state.npz" "$OUT/res/$name/" 2>/dev/null
   run capped TABLE1 python3 -m sbnc_cli table1 --preset paper --task "$task" "$@" \
     --out "$OUT/res/$name" --resume
 }

@@ -27,7 +27,7 @@ class Table1(Command["Table1Config"]):
 
     def add_arguments(self, parser: argparse.ArgumentParser) -> None:
         from sbnc.backends import BACKEND_HELP, BACKEND_NAMES
-        from sbnc.experiments.table1 import PARTIAL, PRESETS
+        from sbnc.experiments.table1 import PARTIAL, PARTIAL_STATE, PRESETS, SNAPSHOT_EVERY
         from sbnc.planners import PLANNER_NAMES
         from sbnc.tasks import TASK_NAMES
         from sbnc_cli.argtypes import nonempty_path, positive_float32, positive_int
@@ -61,8 +61,16 @@ class Table1(Command["Table1Config"]):
             "--resume",
             action="store_true",
             help=f"keep the planners already finished in --out's {PARTIAL} (written after each "
-            "planner); a file that was written for another configuration, or is damaged, is "
-            "refused before the sweep",
+            f"planner), and go on with the one cut midway from its {PARTIAL_STATE}; a file "
+            "that was written for another configuration, or is damaged, is refused before "
+            "the sweep",
+        )
+        parser.add_argument(
+            "--snapshot-every",
+            type=positive_int,
+            default=SNAPSHOT_EVERY,
+            help=f"SBPC iterations between two writes of the planner in progress to "
+            f"{PARTIAL_STATE} (default {SNAPSHOT_EVERY}); the results do not depend on it",
         )
 
     def config(self, args: argparse.Namespace) -> Table1Config:
@@ -92,12 +100,13 @@ class Table1(Command["Table1Config"]):
         return config
 
     def outputs(self, args: argparse.Namespace, config: Table1Config) -> Outputs:
-        from sbnc.experiments.table1 import PARTIAL, RESULT_FILES
+        from sbnc.experiments.table1 import PARTIAL, PARTIAL_STATE, RESULT_FILES
 
         out_dir = _out_dir(args, config)
         # Every file the run will write, so that one it cannot (a folder in its place, a
         # full disk) is found before the sweep, not after it.
-        files = {f"--out's {name}": out_dir / name for name in (*RESULT_FILES, PARTIAL)}
+        names = (*RESULT_FILES, PARTIAL, PARTIAL_STATE)
+        files = {f"--out's {name}": out_dir / name for name in names}
         return Outputs(files=files, folder=("--out", out_dir))
 
     def check(self, args: argparse.Namespace, config: Table1Config) -> None:
@@ -130,17 +139,28 @@ class Table1(Command["Table1Config"]):
         from sbnc.experiments import table1
 
         out_dir = _out_dir(args, config)
-        partial = out_dir / table1.PARTIAL
+        partial, state = out_dir / table1.PARTIAL, out_dir / table1.PARTIAL_STATE
         done = table1.read_partial(partial, config) if args.resume else None
+        started = table1.read_partial_state(state, config, done) if args.resume else None
+
+        def finished(sofar: dict) -> None:
+            table1.write_partial(partial, config, sofar)
+            # Its planner is in partial.json now; the next one writes its own.
+            state.unlink(missing_ok=True)
+
         raw = table1.run_sweep(
             config,
             done=done,
-            on_planner=lambda sofar: table1.write_partial(partial, config, sofar),
+            on_planner=finished,
+            snapshot_every=args.snapshot_every,
+            on_snapshot=lambda progress: table1.write_partial_state(state, config, progress),
+            started=started,
         )
         meta = run.meta(seeds=list(range(config.seeds)), total_wall_s=run.elapsed())
         rows = table1.summarise(raw, list(config.thetas))
         written = table1.write_outputs(out_dir, config, raw, rows, meta)
         partial.unlink(missing_ok=True)
+        state.unlink(missing_ok=True)
         print((out_dir / "table1.md").read_text())
         print("wrote " + ", ".join(str(p) for p in written))
         failed = [

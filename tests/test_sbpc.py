@@ -171,6 +171,26 @@ def test_same_seed_same_result(point_mass, name):
     assert not np.array_equal(a.best_x, c.best_x)
 
 
+@pytest.mark.parametrize("name", [*BASELINES, "sbnc"])
+def test_a_plan_in_chunks_or_resumed_is_the_plan_in_one_piece(point_mass, name):
+    """Snapshots carry everything: keys, schedules, SBNC's tree and the cost history."""
+    planner, s0 = quick(name), two_states(point_mass)
+    kw = dict(key=jax.random.PRNGKey(4), iterations=QUICK_ITERATIONS)
+    whole, snaps = planner.plan(point_mass, s0, **kw), []
+    cut = planner.plan(point_mass, s0, snapshot_every=3, on_snapshot=snaps.append, **kw)
+    assert [s.done for s in snaps] == [3] and snaps[0].history.shape == (2, 3)
+    resumed = planner.plan(point_mass, s0, resume=snaps[0], **kw)
+    for other in (cut, resumed):
+        for a, b in zip(jax.tree.leaves(whole), jax.tree.leaves(other), strict=True):
+            np.testing.assert_array_equal(a, b)
+    # A snapshot of another plan is refused before anything runs.
+    one_state = snaps[0]._replace(leaves=tuple(a[:1] for a in snaps[0].leaves))
+    with pytest.raises(ValueError, match=r"array 0 is .* \(2,"):
+        planner.plan(point_mass, s0, resume=one_state, **kw)
+    with pytest.raises(ValueError, match="has done 4 iterations, not 1 to 3"):
+        planner.plan(point_mass, s0, resume=snaps[0]._replace(done=4), **kw)
+
+
 def test_warm_start_is_the_first_iterate(point_mass):
     planner = quick("ps")
     x0 = jnp.full((2, point_mass.num_knots, point_mass.nu), 0.5)

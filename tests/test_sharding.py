@@ -129,6 +129,19 @@ def test_sharded_plans_equal_unsharded_on_the_c_backend():
             # Sharded or not, the callback gets all 8 states at once, not 2 per shard.
             summary[f"{name}_callback_worlds"] = sorted(set(worlds))
 
+        # Chunked, and resumed from its first snapshot, over the four devices (6 states
+        # planned as 8), a plan is the one run in one piece.
+        planner = make_planner("sbnc", "point_mass", num_samples=8)
+        s0 = task.sample_initial_states(jax.random.PRNGKey(1), 6)
+        kw = dict(key=jax.random.PRNGKey(3), iterations=3, backend=backend)
+        whole, snaps = planner.plan(task, s0, **kw), []
+        cut = planner.plan(task, s0, snapshot_every=1, on_snapshot=snaps.append, **kw)
+        resumed = planner.plan(task, s0, resume=snaps[0], **kw)
+        for other in (cut, resumed):
+            pairs = zip(*(jax.tree.leaves(r._replace(iterations=None)) for r in (whole, other)))
+            assert all(np.array_equal(a, b) for a, b in pairs)
+        summary["snapshot_rows"] = [s.history.shape[0] for s in snaps]
+
         # Self-play chunks of 5 states (not a multiple of 4) shard through plan.
         s0 = task.sample_initial_states(jax.random.PRNGKey(2), 7)
         planner = make_planner("mppi", "point_mass", num_samples=8)
@@ -145,8 +158,10 @@ def test_sharded_plans_equal_unsharded_on_the_c_backend():
     # Importing the package left the flags as they were (and JAX saw four devices).
     assert seen["xla_flags"] == FORCED
     assert seen["mppi_callback_worlds"] == seen["sbnc_callback_worlds"] == [8]
+    assert seen["snapshot_rows"] == [8, 8], "a snapshot holds the padded batch it resumes"
     assert set(seen) == {
         "xla_flags",
+        "snapshot_rows",
         "mppi",
         "sbnc",
         "mppi_callback_worlds",

@@ -311,7 +311,7 @@ def test_an_untrustworthy_partial_exits_2_before_compute(tmp_path, capsys, chang
 def test_a_folder_where_a_result_file_goes_exits_2_before_compute(tmp_path, capsys):
     from sbnc.experiments import table1
 
-    for name in ("partial.json", "results.json", "fig3.png"):
+    for name in ("partial.json", "partial_state.npz", "results.json", "fig3.png"):
         out = tmp_path / name.replace(".", "_")
         (out / name).mkdir(parents=True)
         orig, table1.run_sweep = table1.run_sweep, lambda *a, **k: pytest.fail("swept")
@@ -321,3 +321,90 @@ def test_a_folder_where_a_result_file_goes_exits_2_before_compute(tmp_path, caps
             table1.run_sweep = orig
         err = capsys.readouterr().err
         assert code == 2 and name in err and "is a folder" in err, err
+
+
+CUT = ["--task", "pendulum", "--thetas", "0.3", "1.0", "--seeds", "1", "--iterations", "5"]
+CUT += ["--samples", "4", "--planners", "mppi", "sbnc", "--snapshot-every", "2"]
+
+
+def test_a_sweep_killed_inside_a_planner_resumes_there_with_the_same_results(tmp_path, monkeypatch):
+    """Killed after SBNC's first snapshot, --resume goes on from it, not from iteration 0."""
+    from sbnc.experiments import table1
+
+    whole = tmp_path / "whole"
+    assert main(["table1", *CUT, "--out", str(whole)]) == 0
+    out = tmp_path / "cut"
+    write = table1.write_partial_state
+
+    def write_then_kill(path, config, progress):
+        write(path, config, progress)
+        if progress.planner == "sbnc":
+            raise KeyboardInterrupt
+
+    monkeypatch.setattr(table1, "write_partial_state", write_then_kill)
+    assert main(["table1", *CUT, "--out", str(out)]) == 130
+    monkeypatch.undo()
+    assert set(json.loads((out / table1.PARTIAL).read_text())["final"]) == {"mppi"}
+    read, kept = table1.read_partial_state, []
+    monkeypatch.setattr(table1, "read_partial_state", lambda *a: kept.append(read(*a)) or kept[-1])
+    assert main(["table1", *CUT, "--out", str(out), "--resume"]) == 0
+    assert kept[0].planner == "sbnc" and kept[0].snapshot.done == 2, kept
+    assert not (out / table1.PARTIAL_STATE).exists() and not (out / table1.PARTIAL).exists()
+    a, b = (json.loads((d / "results.json").read_text()) for d in (whole, out))
+    for field in ("final", "search_final", "history"):
+        assert a[field] == b[field], field
+
+
+@pytest.fixture(scope="module")
+def partial_state(tmp_path_factory):
+    """A sound snapshot of MPPI cut after 1 of 3 iterations, and its sweep's flags."""
+    from sbnc.experiments import table1
+
+    config = table1.Table1Config(
+        task="pendulum", thetas=(0.3,), seeds=1, iterations=3, samples=4, planners=("mppi",)
+    )
+    kept = []
+    table1.run_sweep(config, progress=False, snapshot_every=1, on_snapshot=kept.append)
+    path = tmp_path_factory.mktemp("state") / table1.PARTIAL_STATE
+    table1.write_partial_state(path, config, kept[0])
+    flags = ["--task", "pendulum", "--thetas", "0.3", "--seeds", "1", "--iterations", "3"]
+    return path, config, kept[0], [*flags, "--samples", "4", "--planners", "mppi"]
+
+
+@pytest.mark.parametrize(
+    ("damage", "fault"),
+    [
+        ("bytes", "not a readable snapshot"),
+        ("config", "was written for another sweep"),
+        ("leaf", "array 0 is"),
+        ("done", "has done 3 iterations, not 1 to 2"),
+    ],
+)
+def test_an_untrustworthy_partial_state_exits_2_before_compute(
+    tmp_path, capsys, monkeypatch, partial_state, damage, fault
+):
+    import dataclasses
+
+    import numpy as np
+
+    from sbnc.experiments import table1
+
+    sound, config, progress, flags = partial_state
+    path = tmp_path / table1.PARTIAL_STATE
+    snap = progress.snapshot
+    if damage == "bytes":
+        path.write_bytes(sound.read_bytes()[:100])
+    elif damage == "config":
+        table1.write_partial_state(path, dataclasses.replace(config, seeds=2), progress)
+    elif damage == "leaf":
+        leaves = (np.zeros((7,), np.float32), *snap.leaves[1:])
+        bad = progress._replace(snapshot=snap._replace(leaves=leaves))
+        table1.write_partial_state(path, config, bad)
+    else:
+        table1.write_partial_state(path, config, progress._replace(snapshot=snap._replace(done=3)))
+    before = path.read_bytes()
+    monkeypatch.setattr(table1, "run_sweep", lambda *a, **k: pytest.fail("swept"))
+    assert main(["table1", *flags, "--out", str(tmp_path), "--resume"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and table1.PARTIAL_STATE in err[0] and fault in err[0], err
+    assert path.read_bytes() == before, "the refused file is left as it was"

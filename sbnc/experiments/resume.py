@@ -50,6 +50,20 @@ def _grid(value: Any, shape: Sequence[int]) -> list:
     return [_grid(v, shape[1:]) for v in value]
 
 
+def resume_file(path: str | Path) -> Path | None:
+    """``path`` if a resume file is there, None if nothing is.
+
+    Raises:
+        ResumeError: something other than a file is in its place.
+    """
+    path = Path(path)
+    if not os.path.lexists(path):
+        return None
+    if not path.is_file():
+        raise ResumeError(f"{path}: is not a file; remove it or run without --resume")
+    return path
+
+
 def check_partial(
     path: str | Path,
     config_json: dict[str, Any],
@@ -74,12 +88,10 @@ def check_partial(
     Raises:
         ResumeError: one line naming the file and what is wrong with it.
     """
-    path = Path(path)
-    if not os.path.lexists(path):
+    path = resume_file(path)
+    if path is None:
         return None
     shown = str(path)
-    if not path.is_file():
-        raise ResumeError(f"{shown}: is not a file; remove it or run without --resume")
     try:
         raw = json.loads(path.read_text(), parse_constant=_reject_constant)
     except (OSError, UnicodeDecodeError, ValueError) as err:

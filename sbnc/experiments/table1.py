@@ -14,10 +14,10 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 if TYPE_CHECKING:
-    from sbnc.planners import Planner
+    from sbnc.planners import Planner, Snapshot
 
 TABLE_PLANNERS = ("dial", "mbd", "mppi", "ps", "sbnc", "sbnc-paper")
 """Table I's planners, in its column order."""
@@ -26,6 +26,10 @@ NOMINAL_THETA0 = 0.3
 PAPER_THETAS = (0.075, 0.15, 0.3, 0.6, 1.2)
 PARTIAL = "partial.json"
 """The finished planners of a sweep in progress, written after each one (``--resume``)."""
+PARTIAL_STATE = "partial_state.npz"
+"""The planner in progress of a sweep: its plan so far (``--resume`` goes on from it)."""
+SNAPSHOT_EVERY = 10
+"""Iterations between two writes of :data:`PARTIAL_STATE` by ``sbnc table1``."""
 RESULT_FILES = (
     "results.json",
     "table1.md",
@@ -83,6 +87,22 @@ class Table1Config:
         return make_planner(name, self.task, **{**fields, **overrides})
 
 
+class InProgress(NamedTuple):
+    """A planner of a sweep cut midway: what :data:`PARTIAL_STATE` holds.
+
+    Attributes:
+        planner: the planner's name.
+        engine: the backend it ran on (a snapshot from another engine is not continued).
+        wall_s: seconds it had planned for.
+        snapshot: its batched plan so far.
+    """
+
+    planner: str
+    engine: str
+    wall_s: float
+    snapshot: Snapshot
+
+
 PRESETS: dict[str, Table1Config] = {
     # 2 CPU cores, under 10 minutes (about 2 measured): the crane, 3 seeds, 64 samples.
     "quick": Table1Config(task="crane", seeds=3, samples=64),
@@ -97,6 +117,9 @@ def run_sweep(
     overrides: dict[str, dict[str, Any]] | None = None,
     done: dict[str, Any] | None = None,
     on_planner: Callable[[dict[str, Any]], None] | None = None,
+    snapshot_every: int | None = None,
+    on_snapshot: Callable[[InProgress], None] | None = None,
+    started: InProgress | None = None,
 ) -> dict[str, Any]:
     """Plan every (planner, theta0, seed) and return the raw numbers.
 
@@ -109,6 +132,11 @@ def run_sweep(
             planners are kept and not planned again.
         on_planner: called with the raw numbers so far after each planner, e.g. to write
             them so that a killed sweep resumes after its last finished planner.
+        snapshot_every: plan in chunks of this many iterations, and call ``on_snapshot``
+            with the planner in progress after each chunk but its last.
+        on_snapshot: e.g. writes it, so that a killed sweep resumes inside that planner.
+        started: a planner cut midway (:func:`read_partial_state`): it goes on from its
+            snapshot, if it ran on this engine.
 
     Returns:
         A dict with ``final`` (planner -> [theta][seed] cost of the returned plan,
@@ -161,7 +189,13 @@ def run_sweep(
         keys = jax.vmap(lambda s: jax.random.fold_in(jax.random.PRNGKey(s), 0))(
             jnp.tile(jnp.arange(seeds), len(thetas))
         )
-        start = time.perf_counter()
+        resumed = started is not None and (started.planner, started.engine) == (name, backend.name)
+        # The clock of a resumed planner goes on from the seconds its snapshot had.
+        start = time.perf_counter() - (started.wall_s if resumed else 0.0)
+
+        def snapshot(snap: Snapshot, name: str = name, start: float = start) -> None:
+            on_snapshot(InProgress(name, backend.name, time.perf_counter() - start, snap))
+
         result = planner.plan(
             task,
             s0,
@@ -170,6 +204,9 @@ def run_sweep(
             backend=backend,
             noise_level_batch=levels,
             keys=keys,
+            snapshot_every=snapshot_every,
+            on_snapshot=None if on_snapshot is None else snapshot,
+            resume=started.snapshot if resumed else None,
         )
         history = np.asarray(result.cost_history).reshape(len(thetas), seeds, -1)
         out["wall_s"][name] = time.perf_counter() - start
@@ -333,3 +370,81 @@ def read_partial(path: Path, config: Table1Config) -> dict[str, Any] | None:
         config.seeds,
         config.iterations,
     )
+
+
+def write_partial_state(path: Path, config: Table1Config, progress: InProgress) -> None:
+    """Write a planner in progress, for :func:`read_partial_state`."""
+    from sbnc.io.files import write_npz
+
+    snap = progress.snapshot
+    write_npz(
+        path,
+        config=json.dumps(_config_json(config)),
+        planner=progress.planner,
+        engine=progress.engine,
+        wall_s=progress.wall_s,
+        done=snap.done,
+        history=snap.history,
+        **{f"leaf_{i}": leaf for i, leaf in enumerate(snap.leaves)},
+    )
+
+
+def read_partial_state(
+    path: Path, config: Table1Config, done: dict[str, Any] | None
+) -> InProgress | None:
+    """The planner in progress in ``path``, checked against ``config``; None if absent.
+
+    Args:
+        path: the :data:`PARTIAL_STATE` file.
+        config: the resuming sweep.
+        done: what :func:`read_partial` kept; a planner it holds is finished, so a
+            snapshot of it (left by a kill between the two writes) is not continued.
+
+    Raises:
+        sbnc.experiments.resume.ResumeError: one line naming the file and its fault.
+    """
+    import zipfile
+
+    import numpy as np
+
+    from sbnc.backends import CBackend
+    from sbnc.experiments.resume import ResumeError, resume_file
+    from sbnc.planners import Snapshot
+    from sbnc.planners.base import restore_snapshot
+    from sbnc.tasks import get_task
+
+    if resume_file(path) is None:
+        return None
+    shown = str(path)
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            arrays = {k: z[k] for k in z.files}
+        fields = {k: arrays[k].item() for k in ("config", "planner", "engine", "wall_s", "done")}
+        leaves = tuple(arrays[f"leaf_{i}"] for i in range(len(arrays) - 6))
+        history = arrays["history"]
+        stored = json.loads(fields["config"])
+    except (OSError, EOFError, KeyError, ValueError, zipfile.BadZipFile) as err:
+        raise ResumeError(
+            f"{shown}: not a readable snapshot ({err}); remove it or run without --resume"
+        ) from None
+    if stored != _config_json(config):
+        raise ResumeError(
+            f"{shown}: was written for another sweep; give the same flags, or remove it"
+        )
+    name = fields["planner"]
+    if name not in config.planners:
+        raise ResumeError(f"{shown}: holds planner {name!r}, which this sweep does not run")
+    if done is not None and name in done.get("final", {}) and name in done.get("search_final", {}):
+        return None
+    if not isinstance(fields["wall_s"], float) or not isinstance(fields["engine"], str):
+        raise ResumeError(f"{shown}: names no engine or wall time")
+    snap = Snapshot(fields["done"], leaves, history)
+    task = get_task(config.task)
+    planner = config.make_planner(name)
+    batch = len(config.thetas) * config.seeds
+    shapes = planner.state_shapes(task, batch, config.iterations, CBackend())
+    try:
+        restore_snapshot(shapes, snap, config.iterations)
+    except ValueError as err:
+        raise ResumeError(f"{shown}: planner {name!r}: {err}") from None
+    return InProgress(name, fields["engine"], fields["wall_s"], snap)

@@ -13,7 +13,7 @@ from typing import Any
 from sbnc.mpc import MPCResult
 from sbnc.planners.base import Planner
 from sbnc.planners.defaults import tuned_entry
-from sbnc.planners.state import PlannerState, PlanResult
+from sbnc.planners.state import PlannerState, PlanResult, Snapshot
 
 _REGISTRY: dict[str, str] = {
     "mppi": "sbnc.planners.mppi:MPPI",
@@ -99,6 +99,7 @@ __all__ = [
     "PlanResult",
     "Planner",
     "PlannerState",
+    "Snapshot",
     "make_planner",
     "planner_class",
 ]

@@ -20,7 +20,7 @@ are compared at equal cost. The shared pieces of the step live in
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from functools import partial
 from typing import Any, ClassVar, final
@@ -43,7 +43,7 @@ from sbnc.infra.validation import (
 )
 from sbnc.mpc import MPCResult, run_mpc
 from sbnc.planners.sbpc import evaluate_candidates, record
-from sbnc.planners.state import PlannerState, PlanResult, Proposal
+from sbnc.planners.state import PlannerState, PlanResult, Proposal, Snapshot
 from sbnc.tasks.base import ModelParams, SimState, Task
 
 Array = jax.Array
@@ -121,6 +121,20 @@ class Planner:
         )
         return dataclasses.replace(state, aux=self.init_aux(state))
 
+    def state_shapes(self, task: Task, batch: int, iterations: int, backend: Backend) -> Any:
+        """The shapes of ``plan``'s batched state for ``batch`` default inputs.
+
+        What a :class:`Snapshot` of such a plan must hold (``jax.eval_shape``: nothing runs).
+        """
+        inputs = (
+            _broadcast(task.initial_state(), batch),
+            _broadcast(task.nominal_controls(), batch),
+            jax.random.split(jax.random.PRNGKey(0), batch),
+            _broadcast(task.nominal_params(), batch),
+            jnp.full((batch,), self.noise_level, jnp.float32),
+        )
+        return jax.eval_shape(partial(_init_batch, self, task, backend, iterations), *inputs)
+
     def config_dict(self) -> dict[str, Any]:
         """The configuration as plain Python values (for result files).
 
@@ -179,12 +193,20 @@ class Planner:
         keys: Array | None = None,
         devices: Sequence[jax.Device] | None = None,
         progress: bool | str = False,
+        snapshot_every: int | None = None,
+        on_snapshot: Callable[[Snapshot], None] | None = None,
+        resume: Snapshot | None = None,
     ) -> PlanResult:
         """Plan a batch of initial states in one jitted call, sharded over devices.
 
         With several devices the batch is split along its axis over a one-axis mesh
         (``"batch"``) and the same jitted program runs on every shard. Each state keeps
         its own key, so a state's plan does not depend on the device count.
+
+        With ``snapshot_every`` the iterations run in jitted chunks of that many, and
+        ``on_snapshot`` gets the plan so far after each chunk but the last (e.g. to write
+        it to disk); ``resume`` continues such a snapshot. A chunked or resumed plan gives
+        the result of the same plan run in one piece.
 
         Args:
             task: the task.
@@ -201,22 +223,29 @@ class Planner:
             devices: the devices to shard the batch over; default every local device.
                 At most B are used; with one device nothing is sharded.
             progress: show a progress bar over iterations (a string is its label).
+            snapshot_every: iterations per chunk (None: one chunk, unless resuming).
+            on_snapshot: called with a :class:`Snapshot` after each chunk but the last.
+            resume: a snapshot of this same plan (same inputs and device count) to go on
+                from; checked against the plan before anything runs.
 
         Returns:
             A :class:`PlanResult` with batch axis B. With several devices its arrays
             (``final`` included) are sharded along that axis when B is a multiple of the
             device count, and replicated over the devices otherwise.
+
+        Raises:
+            ValueError: bad inputs, or a ``resume`` snapshot that is not of this plan.
         """
         check_int("iterations", iterations, 1)
+        if snapshot_every is not None:
+            check_int("snapshot_every", snapshot_every, 1)
         if s0_batch is None:
             s0_batch = jax.tree.map(lambda a: a[None], task.initial_state())
         batch = state_batch_size(task, s0_batch)
         if x0_batch is None:
-            x0_batch = jnp.broadcast_to(task.nominal_controls(), (batch, task.num_knots, task.nu))
+            x0_batch = _broadcast(task.nominal_controls(), batch)
         if params_batch is None:
-            params_batch = jax.tree.map(
-                lambda a: jnp.broadcast_to(a, (batch, *a.shape)), task.nominal_params()
-            )
+            params_batch = _broadcast(task.nominal_params(), batch)
         if noise_level_batch is None:
             noise_level_batch = jnp.full((batch,), self.noise_level, jnp.float32)
         check_plan_inputs(task, s0_batch, x0_batch, key, keys, noise_level_batch)
@@ -232,10 +261,19 @@ class Planner:
         label = progress if isinstance(progress, str) else f"{self.name} on {task.name}"
         with plan_bar(iterations, label, enabled=bool(progress)) as opened:
             bar_id = jnp.asarray(opened, jnp.int32)
+            chunked = snapshot_every is not None or resume is not None
+
+            def run(inputs: tuple, place: Callable[[Any], Any]) -> PlanResult:
+                if not chunked:
+                    return _plan_batch(self, task, backend, iterations, bar_id, *inputs)
+                every = snapshot_every or iterations
+                chunks = (every, on_snapshot, resume)
+                return self._plan_chunks(task, backend, iterations, bar_id, inputs, place, *chunks)
+
             if len(used) == 1:
                 if devices is not None:
                     inputs = jax.device_put(inputs, used[0])
-                return _plan_batch(self, task, backend, iterations, bar_id, *inputs)
+                return run(inputs, lambda a: jax.device_put(a, used[0]))
             mesh = Mesh(np.asarray(used), ("batch",))
             split = NamedSharding(mesh, PartitionSpec("batch"))
             padded = -(-batch // len(used)) * len(used)
@@ -243,9 +281,7 @@ class Planner:
                 # Repeats of the last state fill every shard to the same size; they are
                 # planned like the others (from their own copy of its key) and dropped below.
                 inputs = _take(inputs, np.minimum(np.arange(padded), batch - 1))
-            result = _plan_batch(
-                self, task, backend, iterations, bar_id, *jax.device_put(inputs, split)
-            )
+            result = run(jax.device_put(inputs, split), lambda a: jax.device_put(a, split))
         arrays = result._replace(iterations=None)
         if padded == batch:
             # Outputs that are equal for every state (iteration counts, budgets) come out
@@ -258,6 +294,39 @@ class Planner:
                 _take(arrays, np.arange(batch)), NamedSharding(mesh, PartitionSpec())
             )
         return arrays._replace(iterations=iterations)
+
+    def _plan_chunks(
+        self,
+        task: Task,
+        backend: Backend,
+        iterations: int,
+        bar_id: Array,
+        inputs: tuple,
+        place: Callable[[Any], Any],
+        every: int,
+        on_snapshot: Callable[[Snapshot], None] | None,
+        resume: Snapshot | None,
+    ) -> PlanResult:
+        """``plan``'s loop in chunks of ``every`` iterations, from ``resume`` if given."""
+        s0, _, _, params, _ = inputs
+        if resume is None:
+            state = _init_batch(self, task, backend, iterations, *inputs)
+            done, history = 0, np.zeros((state_batch_size(task, s0), 0), np.float32)
+        else:
+            template = jax.eval_shape(
+                partial(_init_batch, self, task, backend, iterations), *inputs
+            )
+            state = place(restore_snapshot(template, resume, iterations))
+            done, history = resume.done, np.asarray(resume.history)
+        while done < iterations:
+            n = min(every, iterations - done)
+            state, part = _steps(self, n, bar_id, state, jnp.asarray(done, jnp.int32))
+            done += n
+            history = np.concatenate([history, np.asarray(part).T], axis=1)
+            if on_snapshot is not None and done < iterations:
+                leaves = tuple(np.asarray(a) for a in jax.tree.leaves(state))
+                on_snapshot(Snapshot(done, leaves, history))
+        return _result(task, backend, iterations, s0, params, state, place(history))
 
     def mpc(
         self,
@@ -328,17 +397,62 @@ def _plain(value: Any) -> Any:
     return value
 
 
+def _broadcast(tree: Any, batch: int) -> Any:
+    """Every array of a pytree repeated along a new leading axis of ``batch``."""
+    return jax.tree.map(lambda a: jnp.broadcast_to(a, (batch, *a.shape)), tree)
+
+
 @jax.jit
 def _take(tree: Any, idx: Array) -> Any:
     """Rows ``idx`` of every array of a pytree, in one dispatch."""
     return jax.tree.map(lambda a: a[idx], tree)
 
 
+def restore_snapshot(template: PlannerState, snapshot: Snapshot, iterations: int) -> PlannerState:
+    """The batched planner state a snapshot holds, checked against the plan's own.
+
+    Args:
+        template: the plan's initial state, or its shapes (``jax.eval_shape``).
+        snapshot: what ``on_snapshot`` was given.
+        iterations: the plan's SBPC iterations.
+
+    Raises:
+        ValueError: one line saying how the snapshot differs from this plan.
+    """
+    expected, treedef = jax.tree.flatten(template)
+    batch = expected[0].shape[0]
+    done = snapshot.done
+    if (
+        isinstance(done, bool)
+        or not isinstance(done, int | np.integer)
+        or not 0 < done < iterations
+    ):
+        raise ValueError(f"the snapshot has done {done!r} iterations, not 1 to {iterations - 1}")
+    history = np.asarray(snapshot.history)
+    if history.shape != (batch, done) or not np.issubdtype(history.dtype, np.floating):
+        raise ValueError(
+            f"the snapshot's history is {history.dtype} {history.shape}, "
+            f"not float ({batch}, {done})"
+        )
+    if len(snapshot.leaves) != len(expected):
+        raise ValueError(
+            f"the snapshot holds {len(snapshot.leaves)} arrays where this plan has {len(expected)}"
+        )
+    leaves = []
+    for i, (got, want) in enumerate(zip(snapshot.leaves, expected, strict=True)):
+        got = np.asarray(got)
+        if got.shape != want.shape or got.dtype != want.dtype:
+            raise ValueError(
+                f"the snapshot's array {i} is {got.dtype} {got.shape}, where this plan has "
+                f"{want.dtype} {want.shape}"
+            )
+        leaves.append(got)
+    return jax.tree.unflatten(treedef, leaves)
+
+
 @partial(jax.jit, static_argnums=(0, 1, 2, 3))
-def _plan_batch(
-    planner, task, backend, iterations, bar_id, s0, x0, keys, params, levels
-) -> PlanResult:
-    state = jax.vmap(
+def _init_batch(planner, task, backend, iterations, s0, x0, keys, params, levels) -> PlannerState:
+    return jax.vmap(
         lambda s0, x0, key, params, level: planner.init(
             task,
             x0,
@@ -350,6 +464,11 @@ def _plan_batch(
             iterations=iterations,
         )
     )(s0, x0, keys, params, levels)
+
+
+@partial(jax.jit, static_argnums=(0, 1))
+def _steps(planner, n, bar_id, state, start) -> tuple[PlannerState, Array]:
+    """``n`` SBPC iterations from iteration ``start``; the best cost after each, (n, B)."""
     step = jax.vmap(planner.step)
 
     def body(state, i):
@@ -360,13 +479,27 @@ def _plan_batch(
         )
         return state, state.best_cost
 
-    final, history = jax.lax.scan(body, state, jnp.arange(iterations))
+    return jax.lax.scan(body, state, start + jnp.arange(n))
+
+
+@partial(jax.jit, static_argnums=(0, 1, 2))
+def _result(task, backend, iterations, s0, params, final, history) -> PlanResult:
+    """The result of a finished plan; ``history`` is (B, iterations)."""
     return PlanResult(
         best_x=final.best_x,
         cost=plan_costs(task, backend, s0, final.best_x, params),
         search_cost=final.best_cost,
-        cost_history=history.T,
+        cost_history=history,
         dynamics_evaluations=final.evaluations,
         iterations=iterations,
         final=final,
     )
+
+
+@partial(jax.jit, static_argnums=(0, 1, 2, 3))
+def _plan_batch(
+    planner, task, backend, iterations, bar_id, s0, x0, keys, params, levels
+) -> PlanResult:
+    state = _init_batch(planner, task, backend, iterations, s0, x0, keys, params, levels)
+    final, history = _steps(planner, iterations, bar_id, state, jnp.int32(0))
+    return _result(task, backend, iterations, s0, params, final, history.T)

@@ -115,3 +115,21 @@ class PlanResult(NamedTuple):
     dynamics_evaluations: Array
     iterations: int
     final: PlannerState
+
+
+class Snapshot(NamedTuple):
+    """A batched plan in progress, as host arrays: what ``Planner.plan`` needs to go on.
+
+    ``plan(..., snapshot_every=k, on_snapshot=f)`` hands one to ``f`` after every k
+    iterations; ``plan(..., resume=snapshot)`` continues from it with the same inputs, and
+    gives the result the uninterrupted call would have given.
+
+    Attributes:
+        done: SBPC iterations finished, 1 <= done < the plan's iterations.
+        leaves: the batched :class:`PlannerState`'s array leaves, in pytree order.
+        history: the search's best cost-to-go after each finished iteration, (B, done).
+    """
+
+    done: int
+    leaves: tuple[Any, ...]
+    history: Any
