@@ -171,9 +171,12 @@ def test_same_seed_same_result(point_mass, name):
     assert not np.array_equal(a.best_x, c.best_x)
 
 
-@pytest.mark.parametrize("name", [*BASELINES, "sbnc"])
+@pytest.mark.parametrize("name", ["dial", "sbnc"])
 def test_a_plan_in_chunks_or_resumed_is_the_plan_in_one_piece(point_mass, name):
-    """Snapshots carry everything: keys, schedules, SBNC's tree and the cost history."""
+    """Snapshots carry everything: keys, DIAL's schedule, SBNC's tree and the cost history.
+
+    MPPI is checked through Table I's resume test, SBNC also sharded (test_sharding).
+    """
     planner, s0 = quick(name), two_states(point_mass)
     kw = dict(key=jax.random.PRNGKey(4), iterations=QUICK_ITERATIONS)
     whole, snaps = planner.plan(point_mass, s0, **kw), []
