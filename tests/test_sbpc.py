@@ -175,7 +175,8 @@ def test_same_seed_same_result(point_mass, name):
 def test_a_plan_in_chunks_or_resumed_is_the_plan_in_one_piece(point_mass, name):
     """Snapshots carry everything: keys, DIAL's schedule, SBNC's tree and the cost history.
 
-    MPPI is checked through Table I's resume test, SBNC also sharded (test_sharding).
+    The baselines carry no state of their own (``aux`` is None), DIAL's annealing reads the
+    iteration count; SBNC is also checked sharded (test_sharding).
     """
     planner, s0 = quick(name), two_states(point_mass)
     kw = dict(key=jax.random.PRNGKey(4), iterations=QUICK_ITERATIONS)
