@@ -193,6 +193,8 @@ def test_a_plan_in_chunks_or_resumed_is_the_plan_in_one_piece(point_mass, name):
         planner.plan(point_mass, s0, resume=one_state, **kw)
     with pytest.raises(ValueError, match="has done 4 iterations, not 1 to 3"):
         planner.plan(point_mass, s0, resume=snaps[0]._replace(done=4), **kw)
+    with pytest.raises(ValueError, match="only with snapshot_every"):
+        planner.plan(point_mass, s0, on_snapshot=snaps.append, **kw)
 
 
 def test_warm_start_is_the_first_iterate(point_mass):

@@ -239,6 +239,8 @@ class Planner:
         check_int("iterations", iterations, 1)
         if snapshot_every is not None:
             check_int("snapshot_every", snapshot_every, 1)
+        elif on_snapshot is not None:
+            raise ValueError("on_snapshot is called only with snapshot_every set")
         if s0_batch is None:
             s0_batch = jax.tree.map(lambda a: a[None], task.initial_state())
         batch = state_batch_size(task, s0_batch)
