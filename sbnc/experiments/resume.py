@@ -50,6 +50,15 @@ def _grid(value: Any, shape: Sequence[int]) -> list:
     return [_grid(v, shape[1:]) for v in value]
 
 
+def finished_planners(raw: dict[str, Any]) -> list[str]:
+    """The planners a sweep's raw numbers hold both costs of, in their order.
+
+    Only these are finished: a file from older code lacks the search's cost, so its
+    planners are planned again.
+    """
+    return [name for name in raw.get("final", {}) if name in raw.get("search_final", {})]
+
+
 def resume_file(path: str | Path) -> Path | None:
     """``path`` if a resume file is there, None if nothing is.
 
@@ -114,9 +123,8 @@ def check_partial(
     for field in (*shapes, "configs", "wall_s"):
         if not isinstance(raw.get(field, {}), dict):
             raise ResumeError(f"{shown}: {field} is not a mapping of planners")
-    # A planner is kept only with both its costs (older files lack the search's); the
-    # others are planned again, so only the kept ones must be sound.
-    kept = [name for name in raw.get("final", {}) if name in raw.get("search_final", {})]
+    # The others are planned again, so only the kept ones must be sound.
+    kept = finished_planners(raw)
     for name in kept:
         if name not in planners:
             raise ResumeError(f"{shown}: holds planner {name!r}, which this sweep does not run")

@@ -150,6 +150,7 @@ def run_sweep(
     import numpy as np
 
     from sbnc.backends import get_backend
+    from sbnc.experiments.resume import finished_planners
     from sbnc.infra.progress import bar as progress_bar
     from sbnc.tasks import get_task
 
@@ -172,7 +173,7 @@ def run_sweep(
     # Only planners whose re-simulated and search costs were both kept, on this engine,
     # are reused.
     previous = done or {}
-    reusable = set(previous.get("search_final", {})) & set(previous.get("final", {}))
+    reusable = set(finished_planners(previous))
     if previous.get("engine") != backend.name:
         reusable = set()
     bar = progress_bar(config.planners, desc=f"table1 {config.task}", disable=not progress)
@@ -408,7 +409,7 @@ def read_partial_state(
     import numpy as np
 
     from sbnc.backends import CBackend
-    from sbnc.experiments.resume import ResumeError, resume_file
+    from sbnc.experiments.resume import ResumeError, finished_planners, resume_file
     from sbnc.planners import Snapshot
     from sbnc.planners.base import restore_snapshot
     from sbnc.tasks import get_task
@@ -434,7 +435,7 @@ def read_partial_state(
     name = fields["planner"]
     if name not in config.planners:
         raise ResumeError(f"{shown}: holds planner {name!r}, which this sweep does not run")
-    if done is not None and name in done.get("final", {}) and name in done.get("search_final", {}):
+    if done is not None and name in finished_planners(done):
         return None
     if not isinstance(fields["wall_s"], float) or not isinstance(fields["engine"], str):
         raise ResumeError(f"{shown}: names no engine or wall time")
