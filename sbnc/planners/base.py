@@ -268,9 +268,17 @@ class Planner:
             def run(inputs: tuple, place: Callable[[Any], Any]) -> PlanResult:
                 if not chunked:
                     return _plan_batch(self, task, backend, iterations, bar_id, *inputs)
-                every = snapshot_every or iterations
-                chunks = (every, on_snapshot, resume)
-                return self._plan_chunks(task, backend, iterations, bar_id, inputs, place, *chunks)
+                return self._plan_chunks(
+                    task,
+                    backend,
+                    iterations,
+                    bar_id,
+                    inputs,
+                    place,
+                    snapshot_every,
+                    on_snapshot,
+                    resume,
+                )
 
             if len(used) == 1:
                 if devices is not None:
@@ -305,11 +313,12 @@ class Planner:
         bar_id: Array,
         inputs: tuple,
         place: Callable[[Any], Any],
-        every: int,
+        snapshot_every: int | None,
         on_snapshot: Callable[[Snapshot], None] | None,
         resume: Snapshot | None,
     ) -> PlanResult:
-        """``plan``'s loop in chunks of ``every`` iterations, from ``resume`` if given."""
+        """``plan``'s loop in chunks of ``snapshot_every`` iterations, from ``resume`` if given."""
+        every = snapshot_every or iterations
         s0, _, _, params, _ = inputs
         if resume is None:
             state = _init_batch(self, task, backend, iterations, *inputs)
