@@ -26,6 +26,7 @@ from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
     from sbnc.planners import Planner
+    from sbnc.tasks import Task
 
 from sbnc.tasks.crane import PUBLISHED_RANDOMIZATION, CraneRandomization
 
@@ -108,6 +109,50 @@ def draw_f_real(task, key, models: int, randomize: bool, ranges: Any = None):
     return draw_params(task, key, models, ranges)
 
 
+@dataclass(frozen=True)
+class Runs:
+    """An evaluation's M x S runs: run b is f_real model b // S from held-out state b % S.
+
+    Attributes:
+        s0: the true initial states, batched (M S); costs are measured from them.
+        observed: what the policies see of ``s0`` (with estimate noise if configured).
+        params: each run's f_real parameters, batched.
+        keys: each run's planner key, (M S, 2).
+        noise_key: the key of the closed loop's estimate noise.
+        mpc_key: the closed loop's key.
+    """
+
+    s0: Any
+    observed: Any
+    params: Any
+    keys: Any
+    noise_key: Any
+    mpc_key: Any
+
+
+def draw_runs(config: Sim2RealConfig, task: Task) -> Runs:
+    """The seeded runs of ``config`` on ``task``: its f_real models, held-out states and keys."""
+    import jax
+    import jax.numpy as jnp
+
+    m, s = config.models, config.states
+    k_models, k_states, k_noise, k_plan, k_mpc = jax.random.split(
+        jax.random.PRNGKey(config.seed), 5
+    )
+    ranges = config.randomization
+    real = draw_f_real(task, k_models, m, config.randomize, ranges)
+    params = jax.tree.map(lambda a: jnp.repeat(a, s, axis=0), real)
+    s0 = jax.tree.map(
+        lambda a: jnp.tile(a, (m,) + (1,) * (a.ndim - 1)), task.sample_initial_states(k_states, s)
+    )
+    observed = s0
+    if config.state_noise:
+        observed = jax.vmap(lambda k, x: task.state_noise(k, x, ranges))(
+            jax.random.split(k_noise, m * s), s0
+        )
+    return Runs(s0, observed, params, jax.random.split(k_plan, m * s), k_noise, k_mpc)
+
+
 def evaluate(
     config: Sim2RealConfig,
     progress: bool = True,
@@ -123,7 +168,6 @@ def evaluate(
             closed-loop stage starts.
     """
     import jax
-    import jax.numpy as jnp
     import numpy as np
 
     from learning import load_prior, warm_start
@@ -137,24 +181,10 @@ def evaluate(
     task = get_task(task_name)
     prior = load_prior(config.checkpoint, task)
     backend = get_backend(config.backend)
-    m, s = config.models, config.states
-    k_models, k_states, k_noise, k_plan, k_mpc = jax.random.split(
-        jax.random.PRNGKey(config.seed), 5
-    )
+    runs = draw_runs(config, task)
+    s0, observed, params, keys = runs.s0, runs.observed, runs.params, runs.keys
     ranges = config.randomization
-    real = draw_f_real(task, k_models, m, config.randomize, ranges)
-    # Run b = (model b // S, state b % S).
-    params = jax.tree.map(lambda a: jnp.repeat(a, s, axis=0), real)
-    s0 = jax.tree.map(
-        lambda a: jnp.tile(a, (m,) + (1,) * (a.ndim - 1)), task.sample_initial_states(k_states, s)
-    )
-    observed = s0
-    if config.state_noise:
-        observed = jax.vmap(lambda k, x: task.state_noise(k, x, ranges))(
-            jax.random.split(k_noise, m * s), s0
-        )
     planner = config.make_planner(task_name)
-    keys = jax.random.split(k_plan, m * s)
 
     bar = progress_bar(
         total=3 + (3 if config.mpc_steps else 0), desc="sim2real", disable=not progress
@@ -202,7 +232,7 @@ def evaluate(
         def observe(t: int, states):
             if not config.state_noise:
                 return states
-            noise_keys = jax.random.split(jax.random.fold_in(k_noise, t + 1), m * s)
+            noise_keys = jax.random.split(jax.random.fold_in(runs.noise_key, t + 1), keys.shape[0])
             return jax.vmap(lambda k, x: task.state_noise(k, x, ranges))(noise_keys, states)
 
         def prior_plan(t: int, seen, shifted):
@@ -216,7 +246,7 @@ def evaluate(
                 planner,
                 task,
                 s0,
-                k_mpc,
+                runs.mpc_key,
                 steps=config.mpc_steps,
                 iterations=iters,
                 params=params,

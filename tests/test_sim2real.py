@@ -15,6 +15,7 @@ from benchmark_scripts import run_benchmark
 
 from learning import Prior
 from learning.checkpoint import make_checkpoint, save_checkpoint
+from learning.heldout import iterations_to_threshold
 from sbnc.backends.rollout import open_loop_cost
 from sbnc.tasks import get_task
 from sbnc.tasks.crane import PUBLISHED_RANDOMIZATION, CraneRandomization
@@ -34,6 +35,19 @@ def checkpoint(tmp_path_factory):
     path = tmp_path_factory.mktemp("ckpt") / "prior.pt"
     save_checkpoint(path, make_checkpoint(prior, iteration=1))
     return path
+
+
+def tiny_config(checkpoint, **fields) -> Sim2RealConfig:
+    """One model, two states, 3 iterations of N = 4 on the C engine, and ``fields``."""
+    return Sim2RealConfig(
+        checkpoint=str(checkpoint),
+        models=1,
+        states=2,
+        iterations=3,
+        samples=4,
+        backend="c",
+        **fields,
+    )
 
 
 def test_sim2real_quick_path_writes_every_file(checkpoint, tmp_path, capsys):
@@ -117,16 +131,7 @@ def test_open_loop_results_are_handed_over_before_the_closed_loop(checkpoint):
         # A snapshot: what a caller would write if the closed loop never finished.
         seen.append(json.loads(json.dumps(raw)))
 
-    config = Sim2RealConfig(
-        checkpoint=str(checkpoint),
-        models=1,
-        states=2,
-        iterations=3,
-        samples=4,
-        mpc_steps=2,
-        mpc_iterations=1,
-        backend="c",
-    )
+    config = tiny_config(checkpoint, mpc_steps=2, mpc_iterations=1)
     raw = evaluate(config, progress=False, on_open_loop=on_open_loop)
     assert len(seen) == 1
     partial = seen[0]
@@ -376,3 +381,43 @@ def test_paired_differences_of_two_runs_on_the_same_cells(tmp_path):
         "sim2real_paired.py", str(tmp_path / "missing.json"), str(tmp_path / "old.json")
     )
     assert done.returncode == 2 and "missing.json: not a readable JSON file" in done.stderr
+
+
+def test_the_warm_start_benchmark_replans_the_evaluations_own_runs(checkpoint, tmp_path):
+    config = tiny_config(checkpoint, mpc_steps=0)
+    raw = evaluate(config, progress=False)
+    out = tmp_path / "warm.json"
+    sizes = ["--models", "1", "--states", "2", "--iterations", "3", "--samples", "4"]
+    done = run_benchmark(
+        "hybrid_warm_start.py",
+        "--checkpoint",
+        str(checkpoint),
+        *sizes,
+        "--backend",
+        "c",
+        "--variant",
+        "base",
+        "--variant",
+        "noise_level=0.05",
+        "--json",
+        str(out),
+    )
+    assert done.returncode == 0, done.stderr
+    result = json.loads(out.read_text())
+    base, smaller = result["variants"]
+    # base is the hybrid that sbnc sim2real runs, on the same runs.
+    np.testing.assert_allclose(result["pi_SBPC"]["curve"], raw["curves_all"]["pi_SBPC"])
+    np.testing.assert_allclose(base["curve"], raw["curves_all"]["pi_SBPC+LM"])
+    np.testing.assert_allclose(base["final"], raw["final_all"]["pi_SBPC+LM"])
+    assert smaller["planner"]["noise_level"] == 0.05 != base["planner"]["noise_level"]
+    assert smaller["curve"] != base["curve"]
+    target = np.asarray(raw["curves_all"]["pi_SBPC"])[:, -1]
+    its = iterations_to_threshold(np.asarray(smaller["curve"]), target)
+    assert smaller["median_run_iterations"] == np.median(its)
+    assert smaller["share_within_10"] == np.mean(its <= 10)
+    # A field the planner does not take: one line, exit 2, before anything is planned.
+    done = run_benchmark(
+        "hybrid_warm_start.py", "--checkpoint", str(checkpoint), *sizes, "--variant", "nope=1"
+    )
+    assert done.returncode == 2 and "unknown argument 'nope'" in done.stderr
+    assert len(done.stderr.strip().splitlines()) == 1 and "pi_SBPC" not in done.stdout
