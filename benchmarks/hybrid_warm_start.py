@@ -66,13 +66,17 @@ def variant_planner(task: str, fields: dict[str, float]) -> Planner:
     """The tuned SBNC of ``task`` with ``fields`` replaced.
 
     Raises:
-        ValueError: for a field the planner does not take (from :func:`make_planner`).
+        ValueError: for a field the planner does not take (from :func:`make_planner`), or a
+            ``from_depth`` that is not a whole number >= 0.
     """
     base = make_planner("sbnc", task)
     selection = {k: v for k, v in fields.items() if k in SEARCH_FIELDS}
     overrides: dict[str, Any] = {k: v for k, v in fields.items() if k not in SEARCH_FIELDS}
     if "from_depth" in selection:
-        selection["from_depth"] = int(selection["from_depth"])
+        depth = selection["from_depth"]
+        if depth != int(depth) or depth < 0:
+            raise ValueError(f"from_depth must be a whole number >= 0, got {depth:g}")
+        selection["from_depth"] = int(depth)
     if selection:
         search = base.search
         overrides["search"] = dataclasses.replace(

@@ -421,3 +421,7 @@ def test_the_warm_start_benchmark_replans_the_evaluations_own_runs(checkpoint, t
     )
     assert done.returncode == 2 and "unknown argument 'nope'" in done.stderr
     assert len(done.stderr.strip().splitlines()) == 1 and "pi_SBPC" not in done.stdout
+    done = run_benchmark(
+        "hybrid_warm_start.py", "--checkpoint", str(checkpoint), "--variant", "from_depth=0.5"
+    )
+    assert done.returncode == 2 and "from_depth must be a whole number" in done.stderr
