@@ -23,6 +23,7 @@ _FLAGS = (
     "planner",
     "mpc_steps",
     "mpc_iterations",
+    "mpc_hybrid_start",
     "seed",
     "backend",
 )
@@ -51,7 +52,7 @@ class Sim2Real(Command["Sim2RealConfig"]):
             positive_int,
             seed,
         )
-        from sim2real.evaluate import PRESETS
+        from sim2real.evaluate import HYBRID_STARTS, PRESETS
 
         parser.add_argument(
             "--preset",
@@ -87,6 +88,14 @@ class Sim2Real(Command["Sim2RealConfig"]):
             type=positive_int,
             default=None,
             help="planner iterations per closed-loop replan",
+        )
+        parser.add_argument(
+            "--mpc-hybrid-start",
+            choices=HYBRID_STARTS,
+            default=None,
+            help="where pi_SBPC+LM's closed loop warm-starts each replan: prior (the prior's "
+            "plan, the default) or better (per run, the lower-cost of that plan and its own "
+            "shifted plan)",
         )
         parser.add_argument("--no-randomize", action="store_true", help="f_real = f_sim (a check)")
         add_range_flag(parser, "--range", "ranges", RANGE_HELP + " (f_real and the estimate noise)")

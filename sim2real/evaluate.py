@@ -32,6 +32,9 @@ from sbnc.tasks.crane import PUBLISHED_RANDOMIZATION, CraneRandomization
 
 POLICIES = ("pi_LM", "pi_SBPC", "pi_SBPC+LM")
 
+HYBRID_STARTS = ("prior", "better")
+"""Where pi_SBPC+LM's closed loop warm-starts each replan (``mpc_hybrid_start``)."""
+
 
 @dataclass(frozen=True)
 class Sim2RealConfig:
@@ -53,6 +56,11 @@ class Sim2RealConfig:
             and so changes nearly nothing); the other tasks' randomisations are fixed.
         mpc_steps: control steps of a closed-loop episode (0 skips closed loop).
         mpc_iterations: SBNC iterations per replan in closed loop.
+        mpc_hybrid_start: where pi_SBPC+LM's closed loop warm-starts each replan:
+            ``"prior"``, the prior's plan for the state reached (as the open loop starts);
+            ``"better"``, per run, the lower-cost of that plan and the hybrid's own shifted
+            plan, both rolled out on the planner's model from the observed state (two
+            rollouts more per run and step, not counted in its evaluations).
         seed: seeds f_real, the held-out states and the planners' keys.
         backend: rollout backend name.
     """
@@ -68,8 +76,16 @@ class Sim2RealConfig:
     randomization: CraneRandomization = PUBLISHED_RANDOMIZATION
     mpc_steps: int = 20
     mpc_iterations: int = 5
+    mpc_hybrid_start: str = "prior"
     seed: int = 1000
     backend: str = "auto"
+
+    def __post_init__(self) -> None:
+        if self.mpc_hybrid_start not in HYBRID_STARTS:
+            raise ValueError(
+                f"mpc_hybrid_start must be one of {', '.join(HYBRID_STARTS)}, "
+                f"got {self.mpc_hybrid_start!r}"
+            )
 
     def task_name(self) -> str:
         """The evaluation's task: the one the checkpoint's prior was trained on."""
@@ -168,6 +184,7 @@ def evaluate(
             closed-loop stage starts.
     """
     import jax
+    import jax.numpy as jnp
     import numpy as np
 
     from learning import load_prior, warm_start
@@ -239,9 +256,20 @@ def evaluate(
             del t, shifted
             return warm_start(prior, task, seen, params)
 
+        def better_plan(t: int, seen, shifted):
+            proposed = prior_plan(t, seen, shifted)
+            mine = open_loop_cost(task, seen, shifted, backend, params)
+            theirs = open_loop_cost(task, seen, proposed, backend, params)
+            return jnp.where((mine < theirs)[:, None, None], shifted, proposed)
+
+        starts = {
+            "pi_LM": prior_plan,
+            "pi_SBPC": None,
+            "pi_SBPC+LM": better_plan if config.mpc_hybrid_start == "better" else prior_plan,
+        }
         for name, iters in budgets.items():
-            # pi_LM acts on the prior's plan alone; pi_SBPC+LM replans from it each step;
-            # pi_SBPC warm-starts from its own shifted plan.
+            # pi_LM acts on the prior's plan alone; pi_SBPC+LM replans from it (or from the
+            # better of it and its own shifted plan); pi_SBPC from its own shifted plan.
             episode = run_mpc(
                 planner,
                 task,
@@ -252,7 +280,7 @@ def evaluate(
                 params=params,
                 backend=backend,
                 observe=observe,
-                warm_start=None if name == "pi_SBPC" else prior_plan,
+                warm_start=starts[name],
             )
             closed[name] = {
                 "final_error": np.asarray(episode.final_error).tolist(),
@@ -328,7 +356,12 @@ def write_outputs(
         f"Sim-to-real on {raw['task']}: {cfg['models']} f_real models x {cfg['states']} "
         f"held-out states, {cfg['iterations']} iterations of {raw['planner']['planner']} "
         f"(open loop); closed loop "
-        f"{cfg['mpc_steps']} control steps x {cfg['mpc_iterations']} iterations per replan.",
+        f"{cfg['mpc_steps']} control steps x {cfg['mpc_iterations']} iterations per replan"
+        + (
+            ", π_SBPC+LM from the better of the prior's plan and its own shifted plan."
+            if cfg.get("mpc_hybrid_start") == "better"
+            else "."
+        ),
         "",
         "| policy | final cost (95% CI) | iterations to π_SBPC's final cost (mean curve) | "
         "median run's iterations to its π_SBPC final cost | "

@@ -340,6 +340,7 @@ SIM2REAL_BAD = {
     "--seed": pick(BAD_SEEDS),
     "--preset": pick(["nope", ""]),
     "--backend": pick(["nope"]),
+    "--mpc-hybrid-start": pick(["nope", ""]),
     "--out": pick(BAD_FOLDERS),
 }
 

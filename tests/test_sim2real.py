@@ -20,7 +20,15 @@ from sbnc.backends.rollout import open_loop_cost
 from sbnc.tasks import get_task
 from sbnc.tasks.crane import PUBLISHED_RANDOMIZATION, CraneRandomization
 from sbnc_cli import main
-from sim2real.evaluate import POLICIES, Sim2RealConfig, draw_f_real, evaluate
+from sim2real.evaluate import (
+    HYBRID_STARTS,
+    POLICIES,
+    Sim2RealConfig,
+    draw_f_real,
+    evaluate,
+    summarise,
+    write_outputs,
+)
 
 
 @pytest.fixture(scope="module")
@@ -39,15 +47,8 @@ def checkpoint(tmp_path_factory):
 
 def tiny_config(checkpoint, **fields) -> Sim2RealConfig:
     """One model, two states, 3 iterations of N = 4 on the C engine, and ``fields``."""
-    return Sim2RealConfig(
-        checkpoint=str(checkpoint),
-        models=1,
-        states=2,
-        iterations=3,
-        samples=4,
-        backend="c",
-        **fields,
-    )
+    sizes = {"models": 1, "states": 2, "iterations": 3, "samples": 4, "backend": "c"}
+    return Sim2RealConfig(checkpoint=str(checkpoint), **(sizes | fields))
 
 
 def test_sim2real_quick_path_writes_every_file(checkpoint, tmp_path, capsys):
@@ -69,6 +70,8 @@ def test_sim2real_quick_path_writes_every_file(checkpoint, tmp_path, capsys):
             "3",
             "--mpc-iterations",
             "2",
+            "--mpc-hybrid-start",
+            "better",
             "--out",
             str(out),
         ]
@@ -94,6 +97,7 @@ def test_sim2real_quick_path_writes_every_file(checkpoint, tmp_path, capsys):
     assert data["complete"] is True
     assert data["engine"] == "c"  # auto on a CPU-only machine
     assert data["planner"]["planner"] == "sbnc"
+    assert data["config"]["mpc_hybrid_start"] == "better"
     assert "5 iterations of sbnc (open loop)" in (out / "sim2real.md").read_text()
     lm = np.asarray(data["curves_all"]["pi_LM"])
     assert lm.shape == (4, 5)
@@ -425,3 +429,24 @@ def test_the_warm_start_benchmark_replans_the_evaluations_own_runs(checkpoint, t
         "hybrid_warm_start.py", "--checkpoint", str(checkpoint), "--variant", "from_depth=0.5"
     )
     assert done.returncode == 2 and "from_depth must be a whole number" in done.stderr
+
+
+def test_the_hybrids_closed_loop_may_start_each_replan_from_the_better_plan(checkpoint, tmp_path):
+    prior, better = (
+        evaluate(
+            tiny_config(
+                checkpoint, iterations=1, mpc_steps=3, mpc_iterations=1, mpc_hybrid_start=start
+            ),
+            progress=False,
+        )
+        for start in HYBRID_STARTS
+    )
+    # Only the hybrid's closed loop changes.
+    assert better["curves_all"] == prior["curves_all"]
+    for name in ("pi_LM", "pi_SBPC"):
+        assert better["closed_loop"][name] == prior["closed_loop"][name]
+    assert better["closed_loop"]["pi_SBPC+LM"] != prior["closed_loop"]["pi_SBPC+LM"]
+    write_outputs(tmp_path, better, summarise(better), {})
+    assert "π_SBPC+LM from the better of the prior's plan" in (tmp_path / "sim2real.md").read_text()
+    with pytest.raises(ValueError, match="mpc_hybrid_start must be one of prior, better"):
+        Sim2RealConfig(mpc_hybrid_start="best")
