@@ -1,13 +1,15 @@
 """Paired differences between two ``sbnc sim2real`` runs on the same cells.
 
 Two priors evaluated with the same models, states, seed, ranges and planner face the same
-f_real and initial states run for run, so their final costs can be compared per run. For each
-policy this prints the mean of NEW - OLD with its 95% interval (normal, sample standard
-deviation), and in how many runs NEW is lower. Runs whose settings differ in anything but
-the checkpoint are refused, since their runs would not pair.
+f_real and initial states run for run, so their costs can be compared per run: the open
+loop's final costs, or with ``--measure`` the closed loop's episode cost or final error. For
+each policy this prints the mean of NEW - OLD with its 95% interval (normal, sample standard
+deviation), and in how many runs NEW is lower. Runs whose settings differ in anything but the
+checkpoint and the hybrid's closed-loop start (``mpc_hybrid_start``) are refused, since their
+runs would not pair.
 
 Usage:
-    python benchmarks/sim2real_paired.py NEW.json OLD.json [--json paired.json]
+    python benchmarks/sim2real_paired.py NEW.json OLD.json [--measure M] [--json paired.json]
 
 Either file may be gzipped (``.json.gz``).
 """
@@ -43,24 +45,51 @@ def load_run(path: Path) -> dict[str, Any]:
     return run
 
 
-def paired(new: dict[str, Any], old: dict[str, Any]) -> list[dict[str, Any]]:
-    """Per policy, NEW - OLD over the runs both share.
+FREE = ("checkpoint", "mpc_hybrid_start")
+"""Settings two paired runs may differ in: neither changes f_real, the states or the keys."""
+
+MEASURES = ("final", "episode_cost", "final_error")
+"""What is paired: the open loop's final cost, or one of the closed loop's numbers."""
+
+
+def values(run: dict[str, Any], measure: str) -> dict[str, Any]:
+    """Per policy, the runs' ``measure``.
 
     Raises:
-        ValueError: if the two runs' settings differ in more than the checkpoint, or their
-            policies or run counts differ.
+        ValueError: for a closed-loop measure of a run without a closed loop or without that
+            number.
     """
-    mine, theirs = ({k: v for k, v in r["config"].items() if k != "checkpoint"} for r in (new, old))
+    if measure == "final":
+        return run["final_all"]
+    if not run.get("closed_loop"):
+        raise ValueError(f"{measure} is a closed-loop number, and a run has no closed loop")
+    try:
+        return {policy: loop[measure] for policy, loop in run["closed_loop"].items()}
+    except (KeyError, TypeError):
+        raise ValueError(f"a run's closed loop has no {measure}") from None
+
+
+def paired(
+    new: dict[str, Any], old: dict[str, Any], measure: str = "final"
+) -> list[dict[str, Any]]:
+    """Per policy, NEW - OLD of ``measure`` over the runs both share.
+
+    Raises:
+        ValueError: if the two runs' settings differ in more than :data:`FREE`, their
+            policies or run counts differ, or one lacks the closed loop ``measure`` reads.
+    """
+    mine, theirs = ({k: v for k, v in r["config"].items() if k not in FREE} for r in (new, old))
     if mine != theirs:
         changed = ", ".join(
             sorted(k for k in mine.keys() | theirs.keys() if mine.get(k) != theirs.get(k))
         )
         raise ValueError(f"the runs are not on the same cells (they differ in {changed})")
-    if new["final_all"].keys() != old["final_all"].keys():
+    ours, others = values(new, measure), values(old, measure)
+    if ours.keys() != others.keys():
         raise ValueError("the runs evaluated different policies")
     rows = []
-    for policy in new["final_all"]:
-        a, b = (np.asarray(r["final_all"][policy], float).ravel() for r in (new, old))
+    for policy in ours:
+        a, b = (np.asarray(v[policy], float).ravel() for v in (ours, others))
         if a.shape != b.shape:
             raise ValueError(f"{policy}: {a.size} runs against {b.size}")
         diff = a - b
@@ -97,17 +126,27 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("new", type=Path, help="the sim2real.json of the prior compared")
     parser.add_argument("old", type=Path, help="the sim2real.json it is compared against")
+    parser.add_argument(
+        "--measure",
+        choices=MEASURES,
+        default="final",
+        help="the open loop's final cost (default), or the closed loop's episode cost or "
+        "final error",
+    )
     parser.add_argument("--json", type=Path, default=None, help="also write the rows here")
     args = parser.parse_args(argv)
     try:
         new, old = load_run(args.new), load_run(args.old)
-        rows = paired(new, old)
+        rows = paired(new, old, args.measure)
     except ValueError as error:
         print(f"sim2real_paired.py: {error}", file=sys.stderr)
         return 2
     print(table(rows))
     if args.json is not None:
-        write_json(args.json, {"new": str(args.new), "old": str(args.old), "rows": rows})
+        write_json(
+            args.json,
+            {"new": str(args.new), "old": str(args.old), "measure": args.measure, "rows": rows},
+        )
     return 0
 
 

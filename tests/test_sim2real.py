@@ -385,6 +385,26 @@ def test_paired_differences_of_two_runs_on_the_same_cells(tmp_path):
         "sim2real_paired.py", str(tmp_path / "missing.json"), str(tmp_path / "old.json")
     )
     assert done.returncode == 2 and "missing.json: not a readable JSON file" in done.stderr
+    # The closed loop's numbers pair too, between runs that differ only in the hybrid's
+    # closed-loop start; a run without a closed loop is refused.
+    loop = {"pi_LM": {"episode_cost": [2.0, 2.0]}, "pi_SBPC+LM": {"episode_cost": [1.0, 3.0]}}
+    better = {"pi_LM": {"episode_cost": [2.0, 2.0]}, "pi_SBPC+LM": {"episode_cost": [0.5, 1.0]}}
+    (tmp_path / "prior.json").write_text(json.dumps({**new, "closed_loop": loop}))
+    (tmp_path / "better.json").write_text(
+        json.dumps(
+            {**new, "config": {**config, "mpc_hybrid_start": "better"}, "closed_loop": better}
+        )
+    )
+    pair = [str(tmp_path / "better.json"), str(tmp_path / "prior.json")]
+    done = run_benchmark("sim2real_paired.py", *pair, "--measure", "episode_cost")
+    assert done.returncode == 0, done.stderr
+    # Differences -0.5 and -2: 1.96 x 1.06 / sqrt(2) = 1.47.
+    assert "| pi_SBPC+LM | 0.75 | 2 | -1.25 ± 1.5 | 2 of 2 |" in done.stdout
+    assert "| pi_LM | 2 | 2 | +0 ± 0 | 0 of 2 |" in done.stdout
+    done = run_benchmark(
+        "sim2real_paired.py", *pair[:1], str(tmp_path / "old.json"), "--measure", "episode_cost"
+    )
+    assert done.returncode == 2 and "a run has no closed loop" in done.stderr
 
 
 def test_the_warm_start_benchmark_replans_the_evaluations_own_runs(checkpoint, tmp_path):
