@@ -189,7 +189,7 @@ def evaluate(
 
     from learning import load_prior, warm_start
     from sbnc.backends import get_backend
-    from sbnc.backends.rollout import open_loop_cost
+    from sbnc.backends.rollout import batch_costs, open_loop_cost
     from sbnc.infra.progress import bar as progress_bar
     from sbnc.mpc import run_mpc
     from sbnc.tasks import get_task
@@ -258,9 +258,10 @@ def evaluate(
 
         def better_plan(t: int, seen, shifted):
             proposed = prior_plan(t, seen, shifted)
-            mine = open_loop_cost(task, seen, shifted, backend, params)
-            theirs = open_loop_cost(task, seen, proposed, backend, params)
-            return jnp.where((mine < theirs)[:, None, None], shifted, proposed)
+            # Scored side by side as the search scores its samples: this picks a start, and
+            # a batch of one per plan would serialise the runs on MJX.
+            costs = batch_costs(task, backend, seen, jnp.stack([shifted, proposed], 1), params)
+            return jnp.where((costs[:, 0] < costs[:, 1])[:, None, None], shifted, proposed)
 
         starts = {
             "pi_LM": prior_plan,

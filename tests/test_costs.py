@@ -73,3 +73,23 @@ def test_plan_costs_turn_non_finite_costs_into_inf(pendulum):
     params = jax.tree.map(lambda a: a[None], pendulum.nominal_params())
     cost = plan_costs(pendulum, CBackend(), s0, x, params)
     assert cost.shape == (1,) and cost[0] == jnp.inf
+
+
+@pytest.mark.parametrize("backend", [CBackend(), MJXBackend()], ids=["c", "mjx"])
+def test_batch_costs_scores_several_plans_per_state_as_each_plan_alone_would_cost(
+    pendulum, backend
+):
+    """Side by side per state, each (state, plan) pair costs what it costs alone, up to
+    the rounding of the horizon sum (and, on MJX, the batch's float32 effects)."""
+    from sbnc.backends.rollout import batch_costs
+
+    s0 = pendulum.sample_initial_states(jax.random.PRNGKey(0), 3)
+    nominal = pendulum.nominal_controls()
+    noise = jax.random.normal(jax.random.PRNGKey(1), (3, 2, *nominal.shape))
+    x = pendulum.clip_controls(nominal + noise)
+    params = jax.tree.map(lambda a: jnp.broadcast_to(a, (3, *a.shape)), pendulum.nominal_params())
+    costs = np.asarray(batch_costs(pendulum, backend, s0, x, params))
+    assert costs.shape == (3, 2)
+    alone = np.stack([_alone(pendulum, backend, s0, x[:, i]) for i in range(2)], axis=1)
+    np.testing.assert_allclose(costs, alone, rtol=1e-5, atol=0)
+    assert len(np.unique(costs)) == costs.size

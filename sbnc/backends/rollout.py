@@ -54,6 +54,35 @@ def plan_costs(
 
 
 @partial(jax.jit, static_argnums=(0, 1))
+def batch_costs(
+    task: Task, backend: Any, s0: SimState, x: jax.Array, params: ModelParams
+) -> jax.Array:
+    """J(s0_b, x_bi) of several plans per state, rolled out together as a search scores them.
+
+    Each state's plans are one batch, and the states' batches run side by side, so on
+    MJX a cost can carry the batch effects :func:`plan_costs` avoids; use it to choose
+    between plans, not for a cost a user reads.
+
+    Args:
+        task: the task.
+        backend: the rollout backend.
+        s0: initial states, leading axis B.
+        x: plans, (B, n, K, m).
+        params: model parameters per state, leading axis B.
+
+    Returns:
+        (B, n) costs; a non-finite cost is +inf.
+    """
+
+    def one(s: SimState, p: ModelParams, plans: jax.Array) -> jax.Array:
+        traj = backend.rollout(task, p, s, jax.vmap(task.knots_to_controls)(plans))
+        return jax.vmap(task.trajectory_cost)(traj)
+
+    costs = jax.vmap(one)(s0, params, x)
+    return jnp.where(jnp.isfinite(costs), costs, jnp.inf)
+
+
+@partial(jax.jit, static_argnums=(0, 1))
 def _open_loop_cost(
     task: Task, backend: Any, s0: SimState, x: jax.Array, params: ModelParams
 ) -> jax.Array:

@@ -115,15 +115,10 @@ def rollout_costs_fn(
     noise = jax.random.normal(jax.random.PRNGKey(seed), (states, sequences, *nominal.shape))
     x = task.clip_controls(nominal + 0.3 * noise)
 
-    @jax.jit
-    def costs(s0, params, x):
-        def one(s, p, xs):
-            traj = backend.rollout(task, p, s, jax.vmap(task.knots_to_controls)(xs))
-            return jax.vmap(task.trajectory_cost)(traj)
+    # Imported here: the rollout module imports the backends package, which imports this one.
+    from sbnc.backends.rollout import batch_costs
 
-        return jax.vmap(one)(s0, params, x)
-
-    return lambda: costs(s0, params, x)
+    return lambda: batch_costs(task, backend, s0, x, params)
 
 
 def time_rollouts(backend: Backend, task: TaskProtocol, states: int, sequences: int) -> float:
