@@ -93,9 +93,9 @@ class Sim2Real(Command["Sim2RealConfig"]):
             "--mpc-hybrid-start",
             choices=HYBRID_STARTS,
             default=None,
-            help="where pi_SBPC+LM's closed loop warm-starts each replan: prior (the prior's "
-            "plan, the default) or better (per run, the lower-cost of that plan and its own "
-            "shifted plan)",
+            help="where pi_SBPC+LM's closed loop warm-starts each replan: better (per run, "
+            "the lower-cost of the prior's plan and its own shifted plan; the default) or "
+            "prior (the prior's plan alone)",
         )
         parser.add_argument("--no-randomize", action="store_true", help="f_real = f_sim (a check)")
         add_range_flag(parser, "--range", "ranges", RANGE_HELP + " (f_real and the estimate noise)")

@@ -57,10 +57,11 @@ class Sim2RealConfig:
         mpc_steps: control steps of a closed-loop episode (0 skips closed loop).
         mpc_iterations: SBNC iterations per replan in closed loop.
         mpc_hybrid_start: where pi_SBPC+LM's closed loop warm-starts each replan:
-            ``"prior"``, the prior's plan for the state reached (as the open loop starts);
-            ``"better"``, per run, the lower-cost of that plan and the hybrid's own shifted
-            plan, both rolled out on the planner's model from the observed state (two
-            rollouts more per run and step, not counted in its evaluations).
+            ``"better"`` (the default), per run, the lower-cost of the prior's plan for the
+            state reached and the hybrid's own shifted plan, both rolled out on the
+            planner's model from the observed state (two rollouts more per run and step,
+            not counted in its evaluations); ``"prior"``, the prior's plan alone, as the
+            open loop starts.
         seed: seeds f_real, the held-out states and the planners' keys.
         backend: rollout backend name.
     """
@@ -76,7 +77,7 @@ class Sim2RealConfig:
     randomization: CraneRandomization = PUBLISHED_RANDOMIZATION
     mpc_steps: int = 20
     mpc_iterations: int = 5
-    mpc_hybrid_start: str = "prior"
+    mpc_hybrid_start: str = "better"
     seed: int = 1000
     backend: str = "auto"
 
@@ -361,7 +362,8 @@ def write_outputs(
         + (
             ", π_SBPC+LM from the better of the prior's plan and its own shifted plan."
             if cfg.get("mpc_hybrid_start") == "better"
-            else "."
+            # Files written before the setting existed replanned from the prior's plan.
+            else ", π_SBPC+LM from the prior's plan at every replan."
         ),
         "",
         "| policy | final cost (95% CI) | iterations to π_SBPC's final cost (mean curve) | "

@@ -71,7 +71,7 @@ def test_sim2real_quick_path_writes_every_file(checkpoint, tmp_path, capsys):
             "--mpc-iterations",
             "2",
             "--mpc-hybrid-start",
-            "better",
+            "prior",
             "--out",
             str(out),
         ]
@@ -97,7 +97,8 @@ def test_sim2real_quick_path_writes_every_file(checkpoint, tmp_path, capsys):
     assert data["complete"] is True
     assert data["engine"] == "c"  # auto on a CPU-only machine
     assert data["planner"]["planner"] == "sbnc"
-    assert data["config"]["mpc_hybrid_start"] == "better"
+    assert data["config"]["mpc_hybrid_start"] == "prior"
+    assert "π_SBPC+LM from the prior's plan at every replan." in (out / "sim2real.md").read_text()
     assert "5 iterations of sbnc (open loop)" in (out / "sim2real.md").read_text()
     lm = np.asarray(data["curves_all"]["pi_LM"])
     assert lm.shape == (4, 5)
@@ -468,5 +469,6 @@ def test_the_hybrids_closed_loop_may_start_each_replan_from_the_better_plan(chec
     assert better["closed_loop"]["pi_SBPC+LM"] != prior["closed_loop"]["pi_SBPC+LM"]
     write_outputs(tmp_path, better, summarise(better), {})
     assert "π_SBPC+LM from the better of the prior's plan" in (tmp_path / "sim2real.md").read_text()
+    assert Sim2RealConfig().mpc_hybrid_start == "better"
     with pytest.raises(ValueError, match="mpc_hybrid_start must be one of prior, better"):
         Sim2RealConfig(mpc_hybrid_start="best")
