@@ -14,7 +14,8 @@ runs):
 
 The closed-loop (MPC) version replans every control step on f_real with a small budget
 and applies the first knot; pi_LM then acts as a feedback policy (its plan's first
-knot), pi_SBPC warm-starts from its shifted plan and pi_SBPC+LM from the prior.
+knot), pi_SBPC warm-starts from its shifted plan and pi_SBPC+LM, per run, from the
+lower-cost of the prior's plan and its own shifted plan (or from the prior's alone).
 """
 
 from __future__ import annotations
@@ -170,6 +171,20 @@ def draw_runs(config: Sim2RealConfig, task: Task) -> Runs:
     return Runs(s0, observed, params, jax.random.split(k_plan, m * s), k_noise, k_mpc)
 
 
+def lower_cost_plans(task: Task, backend: Any, states: Any, mine: Any, theirs: Any, params: Any):
+    """Per run, ``mine`` where it costs less than ``theirs`` from the run's state, else ``theirs``.
+
+    Both plans, (B, K, m), are scored side by side as a search scores its samples: this
+    picks a start, and a batch of one per plan would serialise the runs on MJX.
+    """
+    import jax.numpy as jnp
+
+    from sbnc.backends.rollout import batch_costs
+
+    costs = batch_costs(task, backend, states, jnp.stack([mine, theirs], 1), params)
+    return jnp.where((costs[:, 0] < costs[:, 1])[:, None, None], mine, theirs)
+
+
 def evaluate(
     config: Sim2RealConfig,
     progress: bool = True,
@@ -185,12 +200,11 @@ def evaluate(
             closed-loop stage starts.
     """
     import jax
-    import jax.numpy as jnp
     import numpy as np
 
     from learning import load_prior, warm_start
     from sbnc.backends import get_backend
-    from sbnc.backends.rollout import batch_costs, open_loop_cost
+    from sbnc.backends.rollout import open_loop_cost
     from sbnc.infra.progress import bar as progress_bar
     from sbnc.mpc import run_mpc
     from sbnc.tasks import get_task
@@ -259,10 +273,7 @@ def evaluate(
 
         def better_plan(t: int, seen, shifted):
             proposed = prior_plan(t, seen, shifted)
-            # Scored side by side as the search scores its samples: this picks a start, and
-            # a batch of one per plan would serialise the runs on MJX.
-            costs = batch_costs(task, backend, seen, jnp.stack([shifted, proposed], 1), params)
-            return jnp.where((costs[:, 0] < costs[:, 1])[:, None, None], shifted, proposed)
+            return lower_cost_plans(task, backend, seen, shifted, proposed, params)
 
         starts = {
             "pi_LM": prior_plan,

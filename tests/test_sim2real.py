@@ -26,6 +26,7 @@ from sim2real.evaluate import (
     Sim2RealConfig,
     draw_f_real,
     evaluate,
+    lower_cost_plans,
     summarise,
     write_outputs,
 )
@@ -472,3 +473,27 @@ def test_the_hybrids_closed_loop_may_start_each_replan_from_the_better_plan(chec
     assert Sim2RealConfig().mpc_hybrid_start == "better"
     with pytest.raises(ValueError, match="mpc_hybrid_start must be one of prior, better"):
         Sim2RealConfig(mpc_hybrid_start="best")
+
+
+@pytest.mark.parametrize("backend_name", ["c", "mjx"])
+def test_the_better_start_keeps_each_runs_lower_cost_plan(backend_name):
+    from sbnc.backends import get_backend
+
+    task = get_task("pendulum")
+    backend = get_backend(backend_name)
+    states = task.sample_initial_states(jax.random.PRNGKey(0), 6)
+    params = jax.tree.map(lambda a: np.broadcast_to(a, (6, *a.shape)), task.nominal_params())
+    mine, theirs = (
+        task.clip_controls(
+            task.nominal_controls()
+            + jax.random.normal(jax.random.PRNGKey(k), (6, *task.nominal_controls().shape))
+        )
+        for k in (1, 2)
+    )
+    chosen = np.asarray(lower_cost_plans(task, backend, states, mine, theirs, params))
+    ours = np.asarray(open_loop_cost(task, states, mine, backend, params))
+    others = np.asarray(open_loop_cost(task, states, theirs, backend, params))
+    keep = ours < others
+    assert 0 < keep.sum() < keep.size  # both choices are exercised
+    np.testing.assert_array_equal(chosen[keep], np.asarray(mine)[keep])
+    np.testing.assert_array_equal(chosen[~keep], np.asarray(theirs)[~keep])
