@@ -40,7 +40,7 @@ from sbnc.planners import Planner, make_planner
 from sbnc.tasks import get_task
 from sbnc.tasks.crane import PUBLISHED_RANDOMIZATION
 from sbnc_cli import argtypes
-from sim2real.evaluate import Sim2RealConfig, draw_runs
+from sim2real.evaluate import Sim2RealConfig, draw_runs, plan_runs
 
 SEARCH_FIELDS = ("from_depth", "urgency")
 """Variant fields of the tuned search's selection rule; any other field is the planner's."""
@@ -137,22 +137,14 @@ def main() -> None:
     backend = get_backend(config.backend)
     runs = draw_runs(config, task)
 
-    def plan(planner: Planner, x0: Any) -> tuple[np.ndarray, np.ndarray]:
-        result = planner.plan(
-            task,
-            runs.observed,
-            x0,
-            iterations=config.iterations,
-            params_batch=runs.params,
-            backend=backend,
-            keys=runs.keys,
-        )
-        final = open_loop_cost(task, runs.s0, result.best_x, backend, runs.params)
-        return np.asarray(result.cost_history), np.asarray(final)
-
     start = time.perf_counter()
-    reference, reference_final = plan(
-        config.make_planner(name), warm_start(None, task, runs.observed)
+    reference, reference_final = plan_runs(
+        config.make_planner(name),
+        task,
+        runs,
+        warm_start(None, task, runs.observed),
+        config.iterations,
+        backend,
     )
     target = reference[:, -1]
     x_lm = warm_start(prior, task, runs.observed, runs.params)
@@ -171,7 +163,7 @@ def main() -> None:
     }
     for fields, planner in zip(args.variants, planners, strict=True):
         start = time.perf_counter()
-        curve, final = plan(planner, x_lm)
+        curve, final = plan_runs(planner, task, runs, x_lm, config.iterations, backend)
         row = {"fields": fields, "planner": planner.config_dict()} | summary(curve, target, final)
         label = ",".join(f"{k}={v:g}" for k, v in fields.items()) or "base"
         print(

@@ -171,7 +171,35 @@ def draw_runs(config: Sim2RealConfig, task: Task) -> Runs:
     return Runs(s0, observed, params, jax.random.split(k_plan, m * s), k_noise, k_mpc)
 
 
-def lower_cost_plans(task: Task, backend: Any, states: Any, mine: Any, theirs: Any, params: Any):
+def plan_runs(
+    planner: Planner, task: Task, runs: Runs, x0: Any, iterations: int, backend: Any
+) -> tuple[Any, Any]:
+    """Plan every run from the warm starts ``x0`` (B, K, m) on its f_real, open loop.
+
+    Returns:
+        The search's cost curves, (B, iterations), and the returned plans' costs
+        re-simulated alone from the true states, (B,), as numpy arrays.
+    """
+    import numpy as np
+
+    from sbnc.backends.rollout import open_loop_cost
+
+    result = planner.plan(
+        task,
+        runs.observed,
+        x0,
+        iterations=iterations,
+        params_batch=runs.params,
+        backend=backend,
+        keys=runs.keys,
+    )
+    final = open_loop_cost(task, runs.s0, result.best_x, backend, runs.params)
+    return np.asarray(result.cost_history), np.asarray(final)
+
+
+def lower_cost_plans(
+    task: Task, backend: Any, states: Any, mine: Any, theirs: Any, params: Any
+) -> Any:
     """Per run, ``mine`` where it costs less than ``theirs`` from the run's state, else ``theirs``.
 
     Both plans, (B, K, m), are scored side by side as a search scores its samples: this
@@ -229,17 +257,7 @@ def evaluate(
     bar.update()
     finals = {"pi_LM": lm_cost}
     for name, x0 in (("pi_SBPC", warm_start(None, task, observed)), ("pi_SBPC+LM", x_lm)):
-        result = planner.plan(
-            task,
-            observed,
-            x0,
-            iterations=config.iterations,
-            params_batch=params,
-            backend=backend,
-            keys=keys,
-        )
-        curves[name] = np.asarray(result.cost_history)
-        finals[name] = np.asarray(open_loop_cost(task, s0, result.best_x, backend, params))
+        curves[name], finals[name] = plan_runs(planner, task, runs, x0, config.iterations, backend)
         bar.update()
     closed: dict[str, dict[str, np.ndarray]] = {}
     raw = {
@@ -281,8 +299,8 @@ def evaluate(
             "pi_SBPC+LM": better_plan if config.mpc_hybrid_start == "better" else prior_plan,
         }
         for name, iters in budgets.items():
-            # pi_LM acts on the prior's plan alone; pi_SBPC+LM replans from it (or from the
-            # better of it and its own shifted plan); pi_SBPC from its own shifted plan.
+            # pi_LM acts on the prior's plan alone; pi_SBPC+LM replans from the better of it
+            # and its own shifted plan (or from it alone); pi_SBPC from its own shifted plan.
             episode = run_mpc(
                 planner,
                 task,
