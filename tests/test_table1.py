@@ -53,7 +53,7 @@ def test_table1_quick_path_writes_every_file(tmp_path):
     planners = ["DIAL", "MBD", "MPPI", "PS", "SBNC", "SBNC-paper"]
     extra = [f"{p}_{k}" for k in ("std", "search", "gap") for p in planners]
     assert list(rows[0]) == ["theta0", *planners, *extra]
-    assert [r["theta0"] for r in rows] == ["0.15", "0.3", "0.6", "Average"]
+    assert [r["theta0"] for r in rows] == ["0.15", "0.3", "0.6", "Average", "Median"]
     results = json.loads((out / "results.json").read_text())
     for key in ("command", "commit", "device", "seeds", "final", "history", "trace"):
         assert key in results
@@ -65,6 +65,9 @@ def test_table1_quick_path_writes_every_file(tmp_path):
         for row, mean in zip(rows[:3], means, strict=True):
             assert abs(float(row[col]) - mean) < 1e-4 * max(1.0, abs(mean))
         assert abs(float(rows[3][col]) - sum(means) / 3) < 1e-4 * max(1.0, abs(means[0]))
+        runs = sorted(c for f in finals for c in f)
+        assert abs(float(rows[4][col]) - (runs[2] + runs[3]) / 2) < 1e-4 * max(1.0, runs[2])
+        assert rows[4][f"{col}_std"] == ""  # a median has no std over theta0
         # Histories are the search's best-so-far curves; they end at its final cost, which
         # on the C engine is the re-simulated one up to float32 rounding of the sum.
         searched = results["search_final"][planner]
@@ -171,6 +174,8 @@ def test_summary_of_non_finite_runs_keeps_them_non_finite_without_warnings():
     assert rows[1]["MPPI"] == 2.0 and rows[1]["MPPI_std"] == 1.0
     assert rows[2]["theta0"] == "Average" and rows[2]["MPPI"] == inf
     assert rows[2]["PS"] == 2.0 and rows[2]["PS_std"] == 1.0
+    # The median of every run: two of MPPI's four runs diverged, so its median did too.
+    assert rows[3]["theta0"] == "Median" and rows[3]["MPPI"] == inf and rows[3]["PS"] == 1.5
 
 
 def test_cells_whose_search_cost_is_off_the_re_simulated_one_are_marked(tmp_path):
@@ -198,6 +203,8 @@ def test_cells_whose_search_cost_is_off_the_re_simulated_one_are_marked(tmp_path
     assert body["| 0.3"].count("†") == 1 and body["| 0.3"].split(" | ")[1].endswith("†")
     assert "†" not in body["| 0.6"]
     assert body["| Average"].split(" | ")[1].endswith("†")
+    # The Median row gives one number per column, no spread, and keeps the column's mark.
+    assert body["| Median"] == "| Median | 2 † | **1.5** |"
 
 
 def test_table1_resume_keeps_finished_planners(tmp_path, capsys):

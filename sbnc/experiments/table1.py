@@ -228,14 +228,16 @@ def run_sweep(
 
 
 def summarise(raw: dict[str, Any], thetas: list[float]) -> list[dict[str, Any]]:
-    """Table rows: mean and std over seeds per theta0, then an ``Average`` row.
+    """Table rows: mean and std over seeds per theta0, then ``Average`` and ``Median`` rows.
 
     A cell's value is the mean re-simulated cost of the returned plans; ``_search`` is
     the mean of the search's own final costs and ``_gap`` the largest relative
     difference between the two over the cell's runs. The Average row holds the mean over
     theta0 of the per-theta0 means, and as its ``_std`` the standard deviation of those
     means across theta0 — the spread the paper compares (robustness to the initial noise
-    level); its ``_gap`` is the largest of the column's.
+    level); its ``_gap`` is the largest of the column's. The Median row holds the median
+    over every run of the column (its ``_search`` the search's), which one run whose plan
+    diverges when re-simulated cannot move the way it moves a mean; it has no ``_std``.
     """
     import numpy as np
 
@@ -264,8 +266,15 @@ def summarise(raw: dict[str, Any], thetas: list[float]) -> list[dict[str, Any]]:
             average[f"{col}_std"] = float(np.std(means))
             average[f"{col}_search"] = float(np.mean([r[f"{col}_search"] for r in rows]))
             average[f"{col}_gap"] = float(max(r[f"{col}_gap"] for r in rows))
-    rows.append(average)
-    return rows
+        median: dict[str, Any] = {"theta0": "Median"}
+        for name, finals in raw["final"].items():
+            col = column(name)
+            median[col] = float(np.median(np.asarray(finals, dtype=float)))
+            median[f"{col}_search"] = float(
+                np.median(np.asarray(raw["search_final"][name], dtype=float))
+            )
+            median[f"{col}_gap"] = average[f"{col}_gap"]
+    return [*rows, average, median]
 
 
 def write_outputs(
@@ -299,8 +308,9 @@ def write_outputs(
     md = [
         f"Cost-to-go of the returned plan, re-simulated alone, after {config.iterations} "
         f"calls with varying theta0 ({config.task}, {raw['engine']} engine, mean ± std over "
-        f"{config.seeds} seeds; Average: mean ± std of the per-theta0 means). † marks a cell "
-        f"where some run's search cost differs from its re-simulated cost by more than "
+        f"{config.seeds} seeds; Average: mean ± std of the per-theta0 means; Median: over "
+        f"every run). † marks a cell where some run's search cost differs from its "
+        f"re-simulated cost by more than "
         f"{SEARCH_GAP:.0%}.",
         "",
         "| θ0 | " + " | ".join(cols) + " |",
@@ -311,7 +321,7 @@ def write_outputs(
         best = min(row[c] for c in cols)
         cells = []
         for c in cols:
-            cell = f"{row[c]:.4g} ± {row[c + '_std']:.2g}"
+            cell = f"{row[c]:.4g} ± {row[c + '_std']:.2g}" if c + "_std" in row else f"{row[c]:.4g}"
             cell = f"**{cell}**" if row[c] == best else cell
             cells.append(f"{cell} †" if row[c + "_gap"] > SEARCH_GAP else cell)
         md.append(f"| {label} | " + " | ".join(cells) + " |")
