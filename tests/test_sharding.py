@@ -176,16 +176,17 @@ def test_sharded_plans_equal_unsharded_on_mjx():
         """
         from sbnc.backends import MJXBackend
 
+        # SBNC only: its state (the tree) is the richest pytree to shard, and MPPI's
+        # sharding is the same mechanism, checked on the C backend above.
         task, summary = get_task("pendulum"), {}
-        for name in ("mppi", "sbnc"):
-            planner = make_planner(name, "pendulum", num_samples=8)
-            result, summary[name] = compare(planner, task, MJXBackend(), 6, 1e-5)
-            assert len(result.cost.sharding.device_set) == 4
+        planner = make_planner("sbnc", "pendulum", num_samples=8)
+        result, summary["sbnc"] = compare(planner, task, MJXBackend(), 6, 1e-5)
+        assert len(result.cost.sharding.device_set) == 4
         print(json.dumps(summary))
     """,
         timeout=300,
     )
-    assert set(seen) == {"mppi", "sbnc"}
+    assert set(seen) == {"sbnc"}
     assert_only_costs_round_differently(seen)
 
 
