@@ -259,21 +259,17 @@ def summarise(raw: dict[str, Any], thetas: list[float]) -> list[dict[str, Any]]:
                 row[f"{col}_gap"] = float(np.max(np.where(cost == search, 0.0, gap)))
             rows.append(row)
         average: dict[str, Any] = {"theta0": "Average"}
-        for name in raw["final"]:
+        median: dict[str, Any] = {"theta0": "Median"}
+        for name, finals in raw["final"].items():
             col = column(name)
             means = [r[col] for r in rows]
             average[col] = float(np.mean(means))
             average[f"{col}_std"] = float(np.std(means))
             average[f"{col}_search"] = float(np.mean([r[f"{col}_search"] for r in rows]))
-            average[f"{col}_gap"] = float(max(r[f"{col}_gap"] for r in rows))
-        median: dict[str, Any] = {"theta0": "Median"}
-        for name, finals in raw["final"].items():
-            col = column(name)
             median[col] = float(np.median(np.asarray(finals, dtype=float)))
-            median[f"{col}_search"] = float(
-                np.median(np.asarray(raw["search_final"][name], dtype=float))
-            )
-            median[f"{col}_gap"] = average[f"{col}_gap"]
+            search = np.asarray(raw["search_final"][name], dtype=float)
+            median[f"{col}_search"] = float(np.median(search))
+            average[f"{col}_gap"] = median[f"{col}_gap"] = max(r[f"{col}_gap"] for r in rows)
     return [*rows, average, median]
 
 
