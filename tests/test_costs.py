@@ -67,6 +67,24 @@ def test_mjx_reported_cost_is_the_plan_rolled_out_alone(pendulum):
     np.testing.assert_allclose(result.cost, result.search_cost, rtol=1e-5)
 
 
+def test_planners_of_one_batch_compile_the_cost_rollout_once():
+    """The reported cost's rollout depends on the task, backend and shapes, not on the
+    planner: a second planner of the same batch reuses its compiled program."""
+    from sbnc.backends import rollout
+    from sbnc.tasks import get_task
+
+    task = get_task("point_mass", num_knots=7, steps_per_knot=3)  # shapes no other test uses
+    s0 = task.sample_initial_states(jax.random.PRNGKey(0), 2)
+    before = rollout._open_loop_cost._cache_size()
+    sizes = []
+    for name in ("mppi", "sbnc"):
+        planner = make_planner(name, "point_mass", num_samples=8)
+        result = planner.plan(task, s0, key=jax.random.PRNGKey(1), iterations=2, backend=CBackend())
+        np.testing.assert_array_equal(result.cost, _alone(task, CBackend(), s0, result.best_x))
+        sizes.append(rollout._open_loop_cost._cache_size())
+    assert sizes == [before + 1, before + 1]
+
+
 def test_plan_costs_turn_non_finite_costs_into_inf(pendulum):
     s0 = jax.tree.map(lambda a: a[None], pendulum.initial_state())
     x = jnp.full((1, pendulum.num_knots, pendulum.nu), jnp.nan)

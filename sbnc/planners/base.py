@@ -12,7 +12,7 @@ functional)::
 
 A planner overrides ``sampling_std`` and ``update`` (SBNC, whose step is a search, also
 ``propose`` and ``init_aux``). ``plan`` runs the steps for a batch of initial states in
-one jitted call; budgets are counted in SBPC iterations and simulation steps, so methods
+jitted calls; budgets are counted in SBPC iterations and simulation steps, so methods
 are compared at equal cost. The shared pieces of the step live in
 :mod:`sbnc.planners.sbpc`, the state types in :mod:`sbnc.planners.state`.
 """
@@ -32,7 +32,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from sbnc.backends import default_backend
 from sbnc.backends.base import Backend
-from sbnc.backends.rollout import plan_costs
+from sbnc.backends.rollout import open_loop_cost
 from sbnc.infra.progress import advance_plan_bar, plan_bar
 from sbnc.infra.validation import (
     check_int,
@@ -197,7 +197,7 @@ class Planner:
         on_snapshot: Callable[[Snapshot], None] | None = None,
         resume: Snapshot | None = None,
     ) -> PlanResult:
-        """Plan a batch of initial states in one jitted call, sharded over devices.
+        """Plan a batch of initial states with jitted calls, sharded over devices.
 
         With several devices the batch is split along its axis over a one-axis mesh
         (``"batch"``) and the same jitted program runs on every shard. Each state keeps
@@ -263,11 +263,8 @@ class Planner:
         label = progress if isinstance(progress, str) else f"{self.name} on {task.name}"
         with plan_bar(iterations, label, enabled=bool(progress)) as opened:
             bar_id = jnp.asarray(opened, jnp.int32)
-            chunked = snapshot_every is not None or resume is not None
 
             def run(inputs: tuple, place: Callable[[Any], Any]) -> PlanResult:
-                if not chunked:
-                    return _plan_batch(self, task, backend, iterations, bar_id, *inputs)
                 return self._plan_chunks(
                     task,
                     backend,
@@ -317,7 +314,12 @@ class Planner:
         on_snapshot: Callable[[Snapshot], None] | None,
         resume: Snapshot | None,
     ) -> PlanResult:
-        """``plan``'s loop in chunks of ``snapshot_every`` iterations, from ``resume`` if given."""
+        """``plan``'s loop in chunks of ``snapshot_every`` iterations, from ``resume`` if given.
+
+        Initialisation, the iterations and the returned plans' costs are separate jitted
+        calls: the costs depend only on the task, backend and shapes, so plans of one batch
+        by several planners (a Table I sweep, an evaluation's policies) compile them once.
+        """
         every = snapshot_every or iterations
         s0, _, _, params, _ = inputs
         if resume is None:
@@ -337,7 +339,15 @@ class Planner:
             if on_snapshot is not None and done < iterations:
                 leaves = tuple(np.asarray(a) for a in jax.tree.leaves(state))
                 on_snapshot(Snapshot(done, leaves, history))
-        return _result(task, backend, iterations, s0, params, state, place(history))
+        return PlanResult(
+            best_x=state.best_x,
+            cost=open_loop_cost(task, s0, state.best_x, backend, params),
+            search_cost=state.best_cost,
+            cost_history=place(history),
+            dynamics_evaluations=state.evaluations,
+            iterations=iterations,
+            final=state,
+        )
 
     def mpc(
         self,
@@ -491,26 +501,3 @@ def _steps(planner, n, bar_id, state, start) -> tuple[PlannerState, Array]:
         return state, state.best_cost
 
     return jax.lax.scan(body, state, start + jnp.arange(n))
-
-
-@partial(jax.jit, static_argnums=(0, 1, 2))
-def _result(task, backend, iterations, s0, params, final, history) -> PlanResult:
-    """The result of a finished plan; ``history`` is (B, iterations)."""
-    return PlanResult(
-        best_x=final.best_x,
-        cost=plan_costs(task, backend, s0, final.best_x, params),
-        search_cost=final.best_cost,
-        cost_history=history,
-        dynamics_evaluations=final.evaluations,
-        iterations=iterations,
-        final=final,
-    )
-
-
-@partial(jax.jit, static_argnums=(0, 1, 2, 3))
-def _plan_batch(
-    planner, task, backend, iterations, bar_id, s0, x0, keys, params, levels
-) -> PlanResult:
-    state = _init_batch(planner, task, backend, iterations, s0, x0, keys, params, levels)
-    final, history = _steps(planner, iterations, bar_id, state, jnp.int32(0))
-    return _result(task, backend, iterations, s0, params, final, history.T)
