@@ -1,8 +1,12 @@
 """Per-iteration cost of every planner next to the raw batched rollout it is built on.
 
 For each task and N it times (after compilation, median over repeats):
-- ``rollout``: one jitted batched rollout of N + 1 sequences over the horizon (the limit);
-- each planner: a ``plan`` of T iterations, divided by T.
+- ``rollout``: one jitted batched rollout of N + 1 sequences over the horizon, positions only
+  (the limit);
+- ``evaluate``: what every planner's iteration must do at least: sample N perturbations,
+  clip, roll out N + 1 sequences with every field the cost reads, and cost them;
+- each planner: a ``plan`` of T iterations (initialisation and the returned plan's cost
+  re-simulation included), divided by T.
 The ratio planner / rollout is the SBPC overhead (target <= 1.3).
 
 Example:
@@ -22,6 +26,7 @@ from common import first_call_then_repeats, host_metadata
 from sbnc.backends import BACKEND_NAMES, get_backend
 from sbnc.io.files import write_json
 from sbnc.planners import PLANNER_NAMES, make_planner
+from sbnc.planners.sbpc import evaluate_candidates
 from sbnc.tasks import get_task
 
 
@@ -61,6 +66,21 @@ def bench_task(
             ratio=1.0,
         )
     ]
+    state = make_planner("mppi", task_name, num_samples=samples).init(
+        task, None, jax.random.PRNGKey(0), backend=backend
+    )
+    evaluate = jax.jit(lambda st: evaluate_candidates(st, st.x, st.noise_level, st.key, samples)[1])
+    compile_s, evaluate_s = timed(lambda: evaluate(state), repeats)
+    rows.append(
+        dict(
+            rows[0],
+            planner="evaluate",
+            compile_s=compile_s,
+            iteration_s=evaluate_s,
+            steps_per_s=steps / evaluate_s,
+            ratio=evaluate_s / rollout_s,
+        )
+    )
     for name in planners:
         planner = make_planner(name, task_name, num_samples=samples)
         keys = iter(jax.random.split(jax.random.PRNGKey(0), repeats + 1))
