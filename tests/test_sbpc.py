@@ -11,7 +11,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from sbnc.planners import make_planner
+from sbnc.backends import MJXBackend
+from sbnc.planners import base, make_planner
 from sbnc.planners.dial import DIAL
 from sbnc.planners.mbd import MBD
 from sbnc.planners.mppi import MPPI
@@ -321,14 +322,32 @@ def test_mpc_hooks_observe_warm_start_and_real_model(pendulum):
     assert not np.allclose(moved.states, episode.states)
 
 
-def test_plan_progress_bar_changes_nothing(point_mass):
+def test_plan_progress_bar_changes_nothing(point_mass, capsys):
     planner = quick("mppi")
     s0, key = two_states(point_mass), jax.random.PRNGKey(8)
     quiet = planner.plan(point_mass, s0, key=key, iterations=QUICK_ITERATIONS)
+    assert capsys.readouterr().err == ""
     shown = planner.plan(point_mass, s0, key=key, iterations=QUICK_ITERATIONS, progress=True)
     np.testing.assert_array_equal(quiet.cost_history, shown.cost_history)
+    # The bar is advanced from inside the jitted loop, to the last iteration.
+    done = rf"mppi on point_mass: 100%\|#+\| {QUICK_ITERATIONS}/{QUICK_ITERATIONS} "
+    assert re.search(done, capsys.readouterr().err)
     with pytest.raises(ValueError, match="key"):
         planner.plan(point_mass, s0, iterations=QUICK_ITERATIONS)
+
+
+def test_only_a_plan_with_a_bar_calls_back_to_the_host(point_mass):
+    """A plan without a progress bar carries no host callback for it in its loop."""
+    planner = quick("mppi")
+    shapes = planner.state_shapes(point_mass, 2, QUICK_ITERATIONS, MJXBackend())
+    start = jnp.zeros((), jnp.int32)
+
+    def program(bar_id):
+        steps = functools.partial(base._steps, planner, QUICK_ITERATIONS)
+        return str(jax.make_jaxpr(steps)(bar_id, shapes, start))
+
+    assert "debug_callback" not in program(None)
+    assert "debug_callback" in program(jnp.ones((), jnp.int32))
 
 
 @pytest.mark.parametrize(

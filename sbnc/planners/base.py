@@ -262,7 +262,7 @@ class Planner:
             raise ValueError("devices must hold at least one device")
         label = progress if isinstance(progress, str) else f"{self.name} on {task.name}"
         with plan_bar(iterations, label, enabled=bool(progress)) as opened:
-            bar_id = jnp.asarray(opened, jnp.int32)
+            bar_id = jnp.asarray(opened, jnp.int32) if opened else None
 
             def run(inputs: tuple, place: Callable[[Any], Any]) -> PlanResult:
                 return self._plan_chunks(
@@ -307,7 +307,7 @@ class Planner:
         task: Task,
         backend: Backend,
         iterations: int,
-        bar_id: Array,
+        bar_id: Array | None,
         inputs: tuple,
         place: Callable[[Any], Any],
         snapshot_every: int | None,
@@ -489,15 +489,19 @@ def _init_batch(planner, task, backend, iterations, s0, x0, keys, params, levels
 
 @partial(jax.jit, static_argnums=(0, 1))
 def _steps(planner, n, bar_id, state, start) -> tuple[PlannerState, Array]:
-    """``n`` SBPC iterations from iteration ``start``; the best cost after each, (n, B)."""
+    """``n`` SBPC iterations from iteration ``start``; the best cost after each, (n, B).
+
+    ``bar_id`` is None for no progress bar, else the open bar's id (traced, so a new bar
+    reuses the program).
+    """
     step = jax.vmap(planner.step)
 
     def body(state, i):
         state = step(state)
-        # A no-op on the host unless a bar is open (bar id 0 means none).
-        jax.lax.cond(
-            bar_id > 0, lambda: jax.debug.callback(advance_plan_bar, bar_id, i), lambda: None
-        )
+        # Only a plan with a bar carries the callback: on a GPU even a skipped callback's
+        # conditional syncs with the host every iteration.
+        if bar_id is not None:
+            jax.debug.callback(advance_plan_bar, bar_id, i)
         return state, state.best_cost
 
     return jax.lax.scan(body, state, start + jnp.arange(n))
