@@ -273,6 +273,7 @@ def test_bad_search_settings_are_refused(build, needle):
         build()
 
 
+@pytest.mark.default_xla
 @pytest.mark.parametrize("task_name", ["point_mass", "pendulum"])
 def test_paper_variant_reproduces_alg1_bit_for_bit(task_name):
     """``sbnc-paper`` (variant="paper") is the SBNC that produced the committed results.

@@ -172,6 +172,7 @@ def test_same_seed_same_result(point_mass, name):
     assert not np.array_equal(a.best_x, c.best_x)
 
 
+@pytest.mark.default_xla
 @pytest.mark.parametrize("name", ["dial", "sbnc"])
 def test_a_plan_in_chunks_or_resumed_is_the_plan_in_one_piece(point_mass, name):
     """Snapshots carry everything: keys, DIAL's schedule, SBNC's tree and the cost history.
