@@ -1,4 +1,4 @@
-"""Shared fixtures: tasks are built once per session (their MJX models are reused)."""
+"""The suite's set-up: unoptimised XLA compiles, the ``default_xla`` mark, shared fixtures."""
 
 from __future__ import annotations
 
