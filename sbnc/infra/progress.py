@@ -137,16 +137,16 @@ _PLAN_BAR_IDS = itertools.count(1)
 class plan_bar:  # noqa: N801 - used as a context manager, like contextlib's
     """A :func:`bar` that a jitted loop advances through :func:`advance_plan_bar`.
 
-    Entering gives the bar's id (0 when ``enabled`` is false: no bar), which the loop
-    passes to its host callback.
+    Entering gives the bar's id, which the loop passes to its host callback, or None when
+    ``enabled`` is false (no bar, and no callback in the loop).
     """
 
     def __init__(self, total: int, label: str, enabled: bool) -> None:
-        self.id = next(_PLAN_BAR_IDS) if enabled else 0
+        self.id = next(_PLAN_BAR_IDS) if enabled else None
         if enabled:
             _PLAN_BARS[self.id] = bar(total=total, desc=label, leave=False)
 
-    def __enter__(self) -> int:
+    def __enter__(self) -> int | None:
         return self.id
 
     def __exit__(self, *exc: Any) -> None:

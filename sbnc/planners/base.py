@@ -262,7 +262,7 @@ class Planner:
             raise ValueError("devices must hold at least one device")
         label = progress if isinstance(progress, str) else f"{self.name} on {task.name}"
         with plan_bar(iterations, label, enabled=bool(progress)) as opened:
-            bar_id = jnp.asarray(opened, jnp.int32) if opened else None
+            bar_id = None if opened is None else jnp.asarray(opened, jnp.int32)
 
             def run(inputs: tuple, place: Callable[[Any], Any]) -> PlanResult:
                 return self._plan_chunks(
