@@ -6,7 +6,10 @@ For each task and N it times (after compilation, median over repeats):
 - ``evaluate``: what every planner's iteration must do at least: sample N perturbations,
   clip, roll out N + 1 sequences with every field the cost reads, and cost them;
 - each planner: a ``plan`` of T iterations (initialisation and the returned plan's cost
-  re-simulation included), divided by T.
+  re-simulation included), divided by T;
+- with ``--loop``, each planner's ``NAME-loop``: its T iterations alone, one jitted scan of
+  its step over a batch of one initialised state, as ``plan`` runs them (no initialisation,
+  no re-simulation, no progress callback), divided by T.
 The ratio planner / rollout is the SBPC overhead (target <= 1.3).
 
 Example:
@@ -36,6 +39,19 @@ def timed(fn, repeats: int) -> tuple[float, float]:
     return first, statistics.median(runs)
 
 
+def iteration_loop(planner, task, backend, iterations: int):
+    """``plan``'s iterations alone: a jitted scan of the vmapped step over one initialised state."""
+    init = planner.init(task, None, jax.random.PRNGKey(0), backend=backend, iterations=iterations)
+    batch = jax.tree.map(lambda a: a[None], init)
+    step = jax.vmap(planner.step)
+
+    @jax.jit
+    def scan(state):
+        return jax.lax.scan(lambda s, _: (step(s), None), state, None, length=iterations)[0]
+
+    return lambda: scan(batch).best_cost
+
+
 def bench_task(
     task_name: str,
     samples: int,
@@ -43,6 +59,7 @@ def bench_task(
     iterations: int,
     repeats: int,
     backend_name: str,
+    loop: bool = False,
 ) -> list[dict]:
     task = get_task(task_name)
     backend = get_backend(backend_name)
@@ -88,20 +105,29 @@ def bench_task(
         def run(planner=planner, keys=keys):
             return planner.plan(task, key=next(keys), iterations=iterations, backend=backend).cost
 
-        first, total = timed(run, repeats)
-        per_iter = total / iterations
-        rows.append(
-            dict(
-                task=task_name,
-                backend=backend_name,
-                samples=samples,
-                planner=name,
-                compile_s=first - total,
-                iteration_s=per_iter,
-                steps_per_s=steps / per_iter,
-                ratio=per_iter / rollout_s,
+        timings = [(name, timed(run, repeats))]
+        if loop:
+            timings.insert(
+                0,
+                (
+                    f"{name}-loop",
+                    timed(iteration_loop(planner, task, backend, iterations), repeats),
+                ),
             )
-        )
+        for row_name, (first, total) in timings:
+            per_iter = total / iterations
+            rows.append(
+                dict(
+                    task=task_name,
+                    backend=backend_name,
+                    samples=samples,
+                    planner=row_name,
+                    compile_s=first - total,
+                    iteration_s=per_iter,
+                    steps_per_s=steps / per_iter,
+                    ratio=per_iter / rollout_s,
+                )
+            )
     return rows
 
 
@@ -113,24 +139,27 @@ def main() -> None:
     parser.add_argument("--iterations", type=int, default=10, help="iterations per timed plan")
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--backend", default="mjx", choices=BACKEND_NAMES)
+    parser.add_argument(
+        "--loop", action="store_true", help="also time each planner's iterations alone"
+    )
     parser.add_argument("--json", default=None, help="write the rows and metadata here")
     args = parser.parse_args()
 
-    meta = host_metadata(iterations=args.iterations, repeats=args.repeats)
+    meta = host_metadata(iterations=args.iterations, repeats=args.repeats, loop=args.loop)
     print(json.dumps(meta))
     print(
-        f"{'task':<8} {'N':>5} {'planner':<8} {'compile s':>9} {'ms/iter':>9} "
+        f"{'task':<8} {'N':>5} {'planner':<10} {'compile s':>9} {'ms/iter':>9} "
         f"{'steps/s':>10} {'x rollout':>9}"
     )
     rows = []
     for task_name in args.tasks:
         for n in args.samples:
             for row in bench_task(
-                task_name, n, args.planners, args.iterations, args.repeats, args.backend
+                task_name, n, args.planners, args.iterations, args.repeats, args.backend, args.loop
             ):
                 rows.append(row)
                 print(
-                    f"{row['task']:<8} {row['samples']:>5} {row['planner']:<8} "
+                    f"{row['task']:<8} {row['samples']:>5} {row['planner']:<10} "
                     f"{row['compile_s']:>9.1f} {1e3 * row['iteration_s']:>9.2f} "
                     f"{row['steps_per_s']:>10.3g} {row['ratio']:>9.2f}",
                     flush=True,
