@@ -7,9 +7,10 @@ For each task and N it times (after compilation, median over repeats):
   clip, roll out N + 1 sequences with every field the cost reads, and cost them;
 - each planner: a ``plan`` of T iterations (initialisation and the returned plan's cost
   re-simulation included), divided by T;
-- with ``--loop``, each planner's ``NAME-loop``: its T iterations alone, one jitted scan of
-  its step over a batch of one initialised state, as ``plan`` runs them (no initialisation,
-  no re-simulation, no progress callback), divided by T.
+- with ``--loop``, each planner's ``NAME-loop``: its T iterations alone, ``plan``'s own
+  jitted loop over a batch of one initialised state (no initialisation, no re-simulation,
+  no progress callback), divided by T. It compiles that loop, so the plan's row after it
+  then counts only the rest of the plan's compiles.
 The ratio planner / rollout is the SBPC overhead (target <= 1.3).
 
 Example:
@@ -29,6 +30,7 @@ from common import first_call_then_repeats, host_metadata
 from sbnc.backends import BACKEND_NAMES, get_backend
 from sbnc.io.files import write_json
 from sbnc.planners import PLANNER_NAMES, make_planner
+from sbnc.planners.base import _steps as steps_of_plan
 from sbnc.planners.sbpc import evaluate_candidates
 from sbnc.tasks import get_task
 
@@ -40,16 +42,11 @@ def timed(fn, repeats: int) -> tuple[float, float]:
 
 
 def iteration_loop(planner, task, backend, iterations: int):
-    """``plan``'s iterations alone: a jitted scan of the vmapped step over one initialised state."""
+    """``plan``'s iterations alone: its own jitted loop over one initialised state, no bar."""
     init = planner.init(task, None, jax.random.PRNGKey(0), backend=backend, iterations=iterations)
     batch = jax.tree.map(lambda a: a[None], init)
-    step = jax.vmap(planner.step)
-
-    @jax.jit
-    def scan(state):
-        return jax.lax.scan(lambda s, _: (step(s), None), state, None, length=iterations)[0]
-
-    return lambda: scan(batch).best_cost
+    start = jnp.asarray(0, jnp.int32)
+    return lambda: steps_of_plan(planner, iterations, None, batch, start)[1]
 
 
 def bench_task(
@@ -105,15 +102,11 @@ def bench_task(
         def run(planner=planner, keys=keys):
             return planner.plan(task, key=next(keys), iterations=iterations, backend=backend).cost
 
-        timings = [(name, timed(run, repeats))]
+        timings = []
         if loop:
-            timings.insert(
-                0,
-                (
-                    f"{name}-loop",
-                    timed(iteration_loop(planner, task, backend, iterations), repeats),
-                ),
-            )
+            loop_run = iteration_loop(planner, task, backend, iterations)
+            timings.append((f"{name}-loop", timed(loop_run, repeats)))
+        timings.append((name, timed(run, repeats)))
         for row_name, (first, total) in timings:
             per_iter = total / iterations
             rows.append(
