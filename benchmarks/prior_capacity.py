@@ -2,8 +2,9 @@
 
 Takes a finished (or cut) self-play run folder, reads its aggregated datasets D^1..D^L
 (the plans every learning iteration produced, with their validation split), and fits a
-fresh prior of each width in ``--hidden`` on them, with the run's own optimiser, epochs,
-batch and patience and the same input normalisation. Each prior, and the run's own
+fresh prior of each width in ``--hidden`` on them (:func:`learning.refit.refit`, as
+``sbnc refit`` does), with the run's own optimiser, epochs, batch and patience and the
+same input normalisation. Each prior, and the run's own
 ``best.pt`` (fine-tuned across the iterations) for reference, is then scored by the cost
 of its plans alone, re-simulated open loop from ``--states`` held-out initial states, each
 under one model drawn from the run's training ranges (``train``) and one drawn from its
@@ -22,8 +23,6 @@ Example:
 from __future__ import annotations
 
 import argparse
-import dataclasses
-import json
 import time
 from pathlib import Path
 from typing import Any
@@ -34,72 +33,18 @@ import torch
 from common import host_metadata
 
 from learning.checkpoint import load_prior, make_checkpoint, save_checkpoint
-from learning.config import SelfPlayConfig
-from learning.dataset import Dataset, load_dataset
-from learning.heldout import draw_params, input_statistics, stream_seed
-from learning.prior import Prior, prior_inputs, warm_start
-from learning.run_files import dataset_path
-from learning.train import fit, make_optimizer
+from learning.heldout import draw_params
+from learning.prior import Prior, warm_start
+from learning.refit import refit
+from learning.run_files import aggregated, dataset_path, run_config
 from sbnc.backends import get_backend
 from sbnc.backends.rollout import open_loop_cost
+from sbnc.infra.argtypes import layer_widths
 from sbnc.io.files import write_json
 from sbnc.tasks import get_task
-from sbnc.tasks.crane import CraneRandomization
 
 GROUPS = ("train", "ood")
 """Where the evaluation's models come from: the run's training ranges, or its OOD ranges."""
-
-REFIT_STREAM = 0
-"""The stream (of the refit's seed) that orders every refit's minibatches."""
-
-
-def run_config(folder: Path) -> SelfPlayConfig:
-    """The run's configuration, rebuilt from its ``summary.json``."""
-    raw = json.loads((folder / "summary.json").read_text())["config"]
-    fields = {f.name for f in dataclasses.fields(SelfPlayConfig)}
-    values = {k: v for k, v in raw.items() if k in fields}
-    for name in ("randomization", "ood_randomization"):
-        values[name] = CraneRandomization(**{k: _field(v) for k, v in raw[name].items()})
-    values["hidden"] = tuple(raw["hidden"])
-    return SelfPlayConfig(**values)
-
-
-def _field(value: Any) -> Any:
-    return tuple(value) if isinstance(value, list) else value
-
-
-def aggregated(folder: Path) -> tuple[Dataset, int]:
-    """Every dataset the run wrote, concatenated, and how many there were."""
-    found = []
-    while dataset_path(folder, len(found) + 1).exists():
-        found.append(load_dataset(dataset_path(folder, len(found) + 1))[0])
-    return Dataset.concatenate(found), len(found)
-
-
-def retrain(
-    config: SelfPlayConfig, task: Any, data: Dataset, hidden: tuple[int, ...], seed: int
-) -> Prior:
-    """A fresh prior of widths ``hidden``, fitted once on all of ``data``.
-
-    ``seed`` draws its initial weights and minibatch order; the input normalisation is
-    the run's own.
-    """
-    stats, fixed = input_statistics(config, task)
-    prior = Prior.zero(task, hidden, seed, stats, "cpu", config.conditioned)
-    prior.net.ignore_inputs(fixed)
-    inputs = prior_inputs(data.states, data.params if config.conditioned else None)
-    train, val = ~data.val_mask, data.val_mask
-    fit(
-        prior.net,
-        make_optimizer(prior.net, config.learning_rate),
-        (inputs[train], data.plans[train]),
-        (inputs[val], data.plans[val]),
-        torch.Generator().manual_seed(stream_seed(seed, 1, REFIT_STREAM)),
-        max_epochs=config.max_epochs,
-        batch_size=config.train_batch_size,
-        patience=config.patience,
-    )
-    return prior
 
 
 def scores(prior: Prior, task: Any, s0: Any, params: dict[str, Any], backend: Any) -> dict:
@@ -135,11 +80,9 @@ def main() -> None:
     # One thread: the fastest for these small layers, and a fixed summation order.
     torch.set_num_threads(1)
     try:
-        widths = [tuple(int(w) for w in h.split(",")) for h in args.hidden]
-    except ValueError:
-        parser.error(f"--hidden takes comma-separated integers, got {args.hidden}")
-    if any(not w or min(w) < 1 for w in widths):
-        parser.error("--hidden layer sizes must be positive")
+        widths = [layer_widths(h) for h in args.hidden]
+    except ValueError as err:
+        parser.error(f"--hidden {err}")
     if not (args.run / "summary.json").is_file():
         parser.error(f"{args.run} has no summary.json")
     if not dataset_path(args.run, 1).is_file():
@@ -148,7 +91,7 @@ def main() -> None:
     config = run_config(args.run)
     task = get_task(config.task)
     backend = get_backend(args.backend)
-    data, num = aggregated(args.run)
+    data, num = aggregated(args.run, task)
     k_states, k_train, k_ood = jax.random.split(jax.random.PRNGKey(args.seed), 3)
     s0 = task.sample_initial_states(k_states, args.states)
     params = {
@@ -173,7 +116,7 @@ def main() -> None:
     for hidden in widths:
         for seed in args.train_seeds:
             start = time.perf_counter()
-            prior = retrain(config, task, data, hidden, seed)
+            prior = refit(args.run, {"hidden": hidden}, seed).prior
             name = f"{'x'.join(map(str, hidden))} seed {seed}"
             record(name, prior, time.perf_counter() - start)
             if args.save:

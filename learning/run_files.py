@@ -1,8 +1,11 @@
-"""The files of a self-play run folder: dataset paths, the checkpoint to resume from, the
-checks a resume makes before compute, TensorBoard writers, and each iteration's line."""
+"""The files of a self-play run folder: dataset paths, the run's configuration and data
+read back, the checkpoint to resume from, the checks a resume makes before compute,
+TensorBoard writers, and each iteration's line."""
 
 from __future__ import annotations
 
+import dataclasses
+import json
 import time
 from pathlib import Path
 from typing import Any
@@ -14,13 +17,53 @@ from learning.checkpoint import (
     read_checkpoint,
 )
 from learning.config import SelfPlayConfig
-from learning.dataset import load_dataset
+from learning.dataset import Dataset, load_dataset
 from sbnc.tasks import Task
+from sbnc.tasks.crane import CraneRandomization
 
 
 def dataset_path(out: Path, iteration: int) -> Path:
     """D^l's file in run folder ``out``."""
     return out / "datasets" / f"dataset_{iteration:03d}.npz"
+
+
+def run_config(out: Path) -> SelfPlayConfig:
+    """The configuration of the run in folder ``out``, rebuilt from its ``summary.json``.
+
+    Raises:
+        ValueError: one line, if the folder holds no readable summary of a run.
+    """
+    path = out / "summary.json"
+    try:
+        raw = json.loads(path.read_text())["config"]
+        fields = {f.name for f in dataclasses.fields(SelfPlayConfig)}
+        values = {k: v for k, v in raw.items() if k in fields}
+        for name in ("randomization", "ood_randomization"):
+            if name in values:
+                ranges = {k: tuple(v) if isinstance(v, list) else v for k, v in raw[name].items()}
+                values[name] = CraneRandomization(**ranges)
+        values["hidden"] = tuple(values.get("hidden", SelfPlayConfig.hidden))
+        return SelfPlayConfig(**values)
+    except FileNotFoundError:
+        raise ValueError(f"{out} is not a self-play run folder (no summary.json)") from None
+    except (OSError, ValueError, KeyError, TypeError, AttributeError) as err:
+        raise ValueError(f"{path}: not a self-play run summary ({err})") from None
+
+
+def aggregated(out: Path, task: Task | None = None) -> tuple[Dataset, int]:
+    """Every dataset D^1, D^2, ... the run in ``out`` wrote, concatenated, and their count.
+
+    Raises:
+        ValueError: if the folder holds no ``dataset_001.npz``, or (from
+            :func:`~learning.dataset.load_dataset`) one of them is unreadable or does not
+            fit ``task``.
+    """
+    found = []
+    while dataset_path(out, len(found) + 1).exists():
+        found.append(load_dataset(dataset_path(out, len(found) + 1), task)[0])
+    if not found:
+        raise ValueError(f"{out} holds no datasets ({dataset_path(out, 1)} is missing)")
+    return Dataset.concatenate(found), len(found)
 
 
 def check_resumable(

@@ -43,6 +43,7 @@ positive_int = argument_type(checks.positive_int)
 non_negative_int = argument_type(checks.non_negative_int)
 seed = argument_type(checks.seed)
 nonempty_path = argument_type(checks.nonempty_path)
+layer_widths = argument_type(checks.layer_widths)
 
 _DEVICE = re.compile(r"cpu|cuda(:\d+)?")
 

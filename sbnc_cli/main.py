@@ -22,6 +22,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
         "Experiment 1: Table I, Fig. 3 and Fig. 4 (theta0 sweep over every planner)",
     ),
     "selfplay": ("sbnc_cli.selfplay", "train the learned prior pi_LM by self-play"),
+    "refit": ("sbnc_cli.refit", "fit a fresh prior once on every dataset of a self-play run"),
     "sim2real": (
         "sbnc_cli.sim2real",
         "evaluate pi_LM, pi_SBPC and pi_SBPC+LM on domain-randomised dynamics (Fig. 6)",

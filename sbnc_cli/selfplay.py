@@ -212,7 +212,7 @@ class SelfPlay(Command["SelfPlayConfig"]):
         from sbnc.infra.limits import FLOAT, Footprint, check_plan_size
         from sbnc.tasks import get_task
 
-        _check_device(args.device)
+        check_device(args.device)
         task = get_task(config.task)
         planner = config.make_planner()
         steps = config.planner_iterations
@@ -268,7 +268,7 @@ class SelfPlay(Command["SelfPlayConfig"]):
         return 0
 
 
-def _check_device(device: str | None) -> None:
+def check_device(device: str | None) -> None:
     """Refuse a CUDA device that this PyTorch build or machine does not have (one line)."""
     if device is None or device == "cpu":
         return

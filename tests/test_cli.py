@@ -194,7 +194,7 @@ def test_out_of_range_values_exit_2_with_one_line(argv, needles, capsys, no_comp
 
 
 def test_seed_help_states_its_range(capsys):
-    for command in ("plan", "selfplay", "sim2real"):
+    for command in ("plan", "selfplay", "refit", "sim2real"):
         with pytest.raises(SystemExit):
             main([command, "--help"])
         help_text = " ".join(capsys.readouterr().out.split())

@@ -562,3 +562,106 @@ def test_stream_keys_differ_by_purpose_and_iteration_and_repeat():
     assert len(set(raw)) == 3
     assert np.array_equal(jax.random.key_data(stream_key(0, 1, PLAN)), jax.random.key_data(keys[0]))
     assert stream_seed(3, 1, PLAN) == stream_seed(3, 1, PLAN) != stream_seed(4, 1, PLAN)
+
+
+# ---------------------------------------------------------------------------
+# sbnc refit: a fresh prior fitted once on every dataset of a run
+# ---------------------------------------------------------------------------
+
+
+def folder_bytes(folder) -> dict[str, bytes]:
+    """Every file under ``folder`` by relative path, with its contents."""
+    return {
+        str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()
+    }
+
+
+def test_refit_fits_a_fresh_prior_of_the_asked_width_on_every_dataset(full_run, tmp_path):
+    from learning.refit import refit
+    from sbnc_cli import main
+
+    out, _ = full_run
+    before = folder_bytes(out)
+    path = tmp_path / "refit.pt"
+    assert main(["refit", str(out), "--hidden", "16,16,16", "--out", str(path)]) == 0
+    assert folder_bytes(out) == before, "refit must only read the run folder"
+
+    stored = read_checkpoint(path)
+    assert stored["hidden"] == [16, 16, 16]
+    assert stored["iteration"] == TINY.learning_iterations
+    # Both datasets, less their validation split.
+    expected = sum(
+        int((~load_dataset(out / "datasets" / f"dataset_{i:03d}.npz")[0].val_mask).sum())
+        for i in (1, 2)
+    )
+    assert stored["metrics"]["train/samples"] == expected
+    assert stored["metrics"]["loss/val"] < stored["metrics"]["loss/val_before"]
+    assert stored["config"]["refit_of"] == str(out)
+    prior = load_prior(path, get_task("pendulum"))
+    assert prior.net.hidden == (16, 16, 16)
+
+    # The same seed refits to the same weights; another seed does not.
+    again = refit(out, {"hidden": (16, 16, 16)}, seed=0).prior.net.state_dict()
+    assert tensors_equal(again, stored["model"])
+    other = refit(out, {"hidden": (16, 16, 16)}, seed=1).prior.net.state_dict()
+    assert not tensors_equal(other, stored["model"])
+
+
+def test_refit_keeps_the_runs_settings_unless_overridden(full_run):
+    from learning.refit import refit_config
+
+    out, _ = full_run
+    assert refit_config(out) == TINY
+    changed = refit_config(out, {"hidden": [64], "patience": 3})
+    assert changed == dataclasses.replace(TINY, hidden=(64,), patience=3)
+    with pytest.raises(ValueError, match="can change only"):
+        refit_config(out, {"planner_iterations": 3})
+
+
+@pytest.mark.parametrize(
+    ("case", "needle"),
+    [
+        ("exists", "already exists"),
+        ("in_checkpoints", "inside the run's checkpoints"),
+        ("no_run", "not a self-play run folder"),
+        ("no_datasets", "holds no datasets"),
+        ("damaged_dataset", "not a readable self-play dataset"),
+        ("bad_width", "comma-separated positive integers"),
+    ],
+)
+def test_refit_refuses_bad_input_in_one_line_before_training(
+    full_run, tmp_path, capsys, monkeypatch, case, needle
+):
+    from test_cli import assert_one_line_error
+    from test_cli import run as run_cli
+
+    import learning.refit
+
+    def forbidden(*args, **kwargs):
+        raise AssertionError("trained before refusing bad input")
+
+    monkeypatch.setattr(learning.refit, "fit", forbidden)
+    run = tmp_path / "run"
+    shutil.copytree(full_run[0], run)
+    out = tmp_path / "prior.pt"
+    argv = ["refit", str(run), "--out", str(out)]
+    if case == "exists":
+        out.write_bytes(b"keep me")
+    elif case == "in_checkpoints":
+        argv[-1] = str(run / "checkpoints" / "refit.pt")
+    elif case == "no_run":
+        argv[1] = str(tmp_path / "nowhere")
+    elif case == "no_datasets":
+        shutil.rmtree(run / "datasets")
+    elif case == "damaged_dataset":
+        path = run / "datasets" / "dataset_002.npz"
+        path.write_bytes(path.read_bytes()[:100])
+    else:
+        argv += ["--hidden", "32,0"]
+    code, _, err = run_cli(argv, capsys)
+    assert_one_line_error(code, err, needle)
+    if case == "exists":
+        assert out.read_bytes() == b"keep me"
+    else:
+        assert not out.exists()
+        assert not (run / "checkpoints" / "refit.pt").exists()

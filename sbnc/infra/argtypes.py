@@ -111,6 +111,17 @@ def non_negative_int(text: str) -> int:
     return _int(text, 0, INT32_MAX)
 
 
+def layer_widths(text: str) -> tuple[int, ...]:
+    """Hidden layer widths as comma-separated positive integers, e.g. ``512,512,512``."""
+    parts = text.split(",")
+    try:
+        return tuple(_int(part.strip(), 1, INT32_MAX) for part in parts)
+    except ValueError:
+        raise ValueError(
+            f"must be comma-separated positive integers (e.g. 256,256), got {_short(repr(text))}"
+        ) from None
+
+
 def seed(text: str) -> int:
     """A PRNG seed, an integer in [0, 2**32).
 
