@@ -96,8 +96,6 @@ class Refit(Command["SelfPlayConfig"]):
         return Outputs(files={"--out": args.out})
 
     def check(self, args: argparse.Namespace, config: SelfPlayConfig) -> None:
-        from learning.run_files import aggregated
-        from sbnc.tasks import get_task
         from sbnc_cli.selfplay import check_device
 
         out, run = Path(args.out), Path(args.run)
@@ -108,9 +106,9 @@ class Refit(Command["SelfPlayConfig"]):
                 f"--out {out} is inside the run's checkpoints, where a resume would read it; "
                 "write it elsewhere"
             )
+        # The datasets are read, and a damaged one refused, when the refit starts, before
+        # it trains.
         check_device(args.device)
-        # Reads (and checks) every dataset before anything is trained.
-        aggregated(run, get_task(config.task))
 
     def shape(self, config: SelfPlayConfig) -> Shape:
         return config.task, config.batch_size, config.make_planner()
