@@ -219,18 +219,30 @@ def test_the_shipped_conditioned_prior_plans_for_the_model_it_is_given():
     prior = load_prior("checkpoints/crane_prior_conditioned.pt", crane)
     checkpoint = read_checkpoint("checkpoints/crane_prior_conditioned.pt")
     assert prior.param_dim == crane.param_dim
-    # Its provenance, as checkpoints/README.md says: the README's command for it, which
-    # reproduces the stored configuration field for field.
+    # Its provenance, as checkpoints/README.md says: the README's two commands for it (the
+    # self-play run, then the refit on its datasets), which reproduce the stored
+    # configuration field for field.
     from sbnc_cli import build_parser
     from sbnc_cli.selfplay import COMMAND as SELFPLAY
 
     readme = Path(__file__).resolve().parents[1] / "README.md"
-    (command,) = [
-        line for line in readme.read_text().splitlines() if "runs/conditioned-paper" in line
-    ]
-    args = build_parser().parse_args(shlex.split(command)[1:])
-    assert checkpoint["config"] == SELFPLAY.config(args).to_dict()
-    assert checkpoint["iteration"] == 5 and checkpoint["hidden"] == [256, 256]
+    selfplay, refit = (
+        build_parser().parse_args(shlex.split(line)[1:])
+        for line in readme.read_text().splitlines()
+        if line.startswith("sbnc ") and "runs/wide8" in line
+    )
+    assert (selfplay.command, refit.command, refit.run) == ("selfplay", "refit", selfplay.out)
+    expected = {
+        **SELFPLAY.config(selfplay).to_dict(),
+        "hidden": list(refit.hidden),
+        "learning_rate": refit.learning_rate,
+        "max_epochs": refit.epochs,
+        "patience": refit.patience,
+        "refit_of": refit.run,
+        "refit_seed": refit.seed,
+    }
+    assert checkpoint["config"] == expected
+    assert checkpoint["iteration"] == 4 and checkpoint["hidden"] == [512, 512, 512]
     s0 = crane.sample_initial_states(jax.random.PRNGKey(3), 8)
     light, heavy = (
         warm_start(
