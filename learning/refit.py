@@ -48,12 +48,14 @@ class Refit(NamedTuple):
     samples: int
 
 
-def refit_config(run: Path, overrides: Mapping[str, Any] | None = None) -> SelfPlayConfig:
-    """The run's configuration with ``overrides`` (fields of :data:`TRAINING_FIELDS`).
+def with_training(
+    config: SelfPlayConfig, overrides: Mapping[str, Any] | None = None
+) -> SelfPlayConfig:
+    """``config`` with ``overrides`` (fields of :data:`TRAINING_FIELDS`).
 
     Raises:
-        ValueError: one line, for a folder that is not a run, an unknown field or a
-            value :class:`~learning.config.SelfPlayConfig` refuses.
+        ValueError: one line, for an unknown field or a value
+            :class:`~learning.config.SelfPlayConfig` refuses.
     """
     overrides = dict(overrides or {})
     unknown = sorted(set(overrides) - set(TRAINING_FIELDS))
@@ -63,7 +65,17 @@ def refit_config(run: Path, overrides: Mapping[str, Any] | None = None) -> SelfP
         )
     if "hidden" in overrides:
         overrides["hidden"] = tuple(overrides["hidden"])
-    return dataclasses.replace(run_config(run), **overrides)
+    return dataclasses.replace(config, **overrides)
+
+
+def refit_config(run: Path, overrides: Mapping[str, Any] | None = None) -> SelfPlayConfig:
+    """The run's configuration with ``overrides`` (:func:`with_training`).
+
+    Raises:
+        ValueError: one line, for a folder that is not a run, an unknown field or a
+            value :class:`~learning.config.SelfPlayConfig` refuses.
+    """
+    return with_training(run_config(run), overrides)
 
 
 def refit(

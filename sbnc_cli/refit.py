@@ -23,6 +23,15 @@ _OVERRIDES: dict[str, str] = {
 """Command-line option -> the run's training setting it replaces."""
 
 
+def training_overrides(args: argparse.Namespace) -> dict[str, Any]:
+    """The training settings that ``sbnc refit``'s parsed ``args`` name, by field."""
+    return {
+        field: getattr(args, option)
+        for option, field in _OVERRIDES.items()
+        if getattr(args, option) is not None
+    }
+
+
 class Refit(Command["SelfPlayConfig"]):
     """``sbnc refit``: reads a run folder, writes one prior checkpoint."""
 
@@ -85,12 +94,7 @@ class Refit(Command["SelfPlayConfig"]):
     def config(self, args: argparse.Namespace) -> SelfPlayConfig:
         from learning.refit import refit_config
 
-        overrides: dict[str, Any] = {
-            field: getattr(args, option)
-            for option, field in _OVERRIDES.items()
-            if getattr(args, option) is not None
-        }
-        return refit_config(Path(args.run), overrides)
+        return refit_config(Path(args.run), training_overrides(args))
 
     def outputs(self, args: argparse.Namespace, config: SelfPlayConfig) -> Outputs:
         return Outputs(files={"--out": args.out})

@@ -222,7 +222,9 @@ def test_the_shipped_conditioned_prior_plans_for_the_model_it_is_given():
     # Its provenance, as checkpoints/README.md says: the README's two commands for it (the
     # self-play run, then the refit on its datasets), which reproduce the stored
     # configuration field for field.
+    from learning.refit import with_training
     from sbnc_cli import build_parser
+    from sbnc_cli.refit import training_overrides
     from sbnc_cli.selfplay import COMMAND as SELFPLAY
 
     readme = Path(__file__).resolve().parents[1] / "README.md"
@@ -233,11 +235,7 @@ def test_the_shipped_conditioned_prior_plans_for_the_model_it_is_given():
     )
     assert (selfplay.command, refit.command, refit.run) == ("selfplay", "refit", selfplay.out)
     expected = {
-        **SELFPLAY.config(selfplay).to_dict(),
-        "hidden": list(refit.hidden),
-        "learning_rate": refit.learning_rate,
-        "max_epochs": refit.epochs,
-        "patience": refit.patience,
+        **with_training(SELFPLAY.config(selfplay), training_overrides(refit)).to_dict(),
         "refit_of": refit.run,
         "refit_seed": refit.seed,
     }
