@@ -240,7 +240,9 @@ def test_the_shipped_conditioned_prior_plans_for_the_model_it_is_given():
         "refit_seed": refit.seed,
     }
     assert checkpoint["config"] == expected
-    assert checkpoint["iteration"] == 4 and checkpoint["hidden"] == [512, 512, 512]
+    # The refit read every dataset the README's run writes.
+    assert checkpoint["iteration"] == selfplay.iterations == 8
+    assert checkpoint["hidden"] == [512, 512, 512]
     s0 = crane.sample_initial_states(jax.random.PRNGKey(3), 8)
     light, heavy = (
         warm_start(
