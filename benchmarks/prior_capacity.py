@@ -35,7 +35,7 @@ from common import host_metadata
 from learning.checkpoint import load_prior, make_checkpoint, save_checkpoint
 from learning.heldout import draw_params
 from learning.prior import Prior, warm_start
-from learning.refit import refit
+from learning.refit import refit, refit_provenance
 from learning.run_files import aggregated, dataset_path, run_config
 from sbnc.backends import get_backend
 from sbnc.backends.rollout import open_loop_cost
@@ -116,11 +116,12 @@ def main() -> None:
     for hidden in widths:
         for seed in args.train_seeds:
             start = time.perf_counter()
-            prior = refit(args.run, {"hidden": hidden}, seed).prior
+            fitted = refit(args.run, {"hidden": hidden}, seed)
+            prior = fitted.prior
             name = f"{'x'.join(map(str, hidden))} seed {seed}"
             record(name, prior, time.perf_counter() - start)
             if args.save:
-                provenance = {**config.to_dict(), "hidden": list(hidden), "refit_seed": seed}
+                provenance = refit_provenance(fitted.config, args.run, seed)
                 checkpoint = make_checkpoint(prior, num, config=provenance)
                 save_checkpoint(args.save / f"{'x'.join(map(str, hidden))}_s{seed}.pt", checkpoint)
 

@@ -78,6 +78,12 @@ def refit_config(run: Path, overrides: Mapping[str, Any] | None = None) -> SelfP
     return with_training(run_config(run), overrides)
 
 
+def refit_provenance(config: SelfPlayConfig, run: str | Path, seed: int) -> dict[str, Any]:
+    """The configuration a refit's checkpoint stores: the refit's ``config``
+    (:attr:`Refit.config`), the run folder it read and its seed."""
+    return {**config.to_dict(), "refit_of": str(run), "refit_seed": seed}
+
+
 def refit(
     run: str | Path,
     overrides: Mapping[str, Any] | None = None,

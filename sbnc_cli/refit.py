@@ -119,7 +119,7 @@ class Refit(Command["SelfPlayConfig"]):
 
     def execute(self, args: argparse.Namespace, config: SelfPlayConfig, run: Run) -> int:
         from learning.checkpoint import make_checkpoint, save_checkpoint
-        from learning.refit import refit
+        from learning.refit import refit, refit_provenance
 
         overrides = {f: getattr(config, f) for f in _OVERRIDES.values()}
         result = refit(args.run, overrides, args.seed, args.device, desc="refit")
@@ -131,7 +131,7 @@ class Refit(Command["SelfPlayConfig"]):
             "train/epochs": float(fitted.epochs),
             "train/samples": float(result.samples),
         }
-        provenance = {**config.to_dict(), "refit_of": str(args.run), "refit_seed": args.seed}
+        provenance = refit_provenance(config, args.run, args.seed)
         checkpoint = make_checkpoint(
             result.prior, result.datasets, config=provenance, metrics=metrics
         )

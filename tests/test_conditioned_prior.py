@@ -222,7 +222,7 @@ def test_the_shipped_conditioned_prior_plans_for_the_model_it_is_given():
     # Its provenance, as checkpoints/README.md says: the README's two commands for it (the
     # self-play run, then the refit on its datasets), which reproduce the stored
     # configuration field for field.
-    from learning.refit import with_training
+    from learning.refit import refit_provenance, with_training
     from sbnc_cli import build_parser
     from sbnc_cli.refit import training_overrides
     from sbnc_cli.selfplay import COMMAND as SELFPLAY
@@ -234,12 +234,8 @@ def test_the_shipped_conditioned_prior_plans_for_the_model_it_is_given():
         if line.startswith("sbnc ") and "runs/wide8" in line
     )
     assert (selfplay.command, refit.command, refit.run) == ("selfplay", "refit", selfplay.out)
-    expected = {
-        **with_training(SELFPLAY.config(selfplay), training_overrides(refit)).to_dict(),
-        "refit_of": refit.run,
-        "refit_seed": refit.seed,
-    }
-    assert checkpoint["config"] == expected
+    config = with_training(SELFPLAY.config(selfplay), training_overrides(refit))
+    assert checkpoint["config"] == refit_provenance(config, refit.run, refit.seed)
     # The refit read every dataset the README's run writes.
     assert checkpoint["iteration"] == selfplay.iterations == 8
     assert checkpoint["hidden"] == [512, 512, 512]
