@@ -63,7 +63,11 @@ def write(tmp_path, name, content):
 
 
 def assert_refused(path, task=None, error=CheckpointError):
-    """``load_prior`` raises ``error``: a ValueError, one line, naming the file."""
+    """``load_prior`` raises ``error``: a ValueError, one line, naming the file.
+
+    Returns the message without the file's path, whose test-named folder would otherwise
+    match the words a caller looks for.
+    """
     with pytest.raises(error) as caught:
         load_prior(path, task)
     message = str(caught.value)
@@ -71,7 +75,7 @@ def assert_refused(path, task=None, error=CheckpointError):
     assert str(path) in message, message
     assert "\n" not in message, message
     assert "Weights only load failed" not in message and "PyTorch 2.6" not in message
-    return message
+    return message.replace(str(path), "<file>")
 
 
 def mutated(checkpoint, **changes):
@@ -225,7 +229,8 @@ def test_missing_fields(valid, tmp_path, field):
     bad = copy.deepcopy(checkpoint)
     del bad[field]
     message = assert_refused(write(tmp_path, "missing_field.pt", bad))
-    assert field in message or "format" in message
+    # The message names the field ("format_version" reads "format version").
+    assert field.replace("_", " ") in message.replace("_", " "), message
 
 
 @pytest.mark.parametrize(

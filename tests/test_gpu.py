@@ -31,12 +31,10 @@ def test_warp_runs_twice_and_agrees_with_mjx():
     second = _costs(warp, task, states=3, sequences=8)
     assert np.isfinite(first).all() and np.isfinite(second).all()
     mjx = _costs(MJXBackend(), task)
-    c = _costs(get_backend("c"), task)
-    rel = lambda a, b: float(np.median(np.abs(a - b) / np.abs(b)))  # noqa: E731
-    print(f"warp vs mjx median rel cost diff {rel(first, mjx):.3g}, vs c {rel(first, c):.3g}")
-    # For these rollouts C (and Warp's CPU kernels) differ from MJX by a median of about 7%:
-    # implicitfast across the crane's two trees. Warp should be as close to MJX as that.
-    assert rel(first, mjx) < 0.1
+    rel = float(np.median(np.abs(first - mjx) / np.abs(mjx)))
+    # For these rollouts the C engine (and Warp's CPU kernels) differ from MJX by a median of
+    # about 7%: implicitfast across the crane's two trees. Warp is held to that order.
+    assert rel < 0.1, rel
 
 
 def test_warp_returns_the_velocities_it_simulates():

@@ -77,4 +77,6 @@ def test_the_c_engine_is_counted_as_the_larger_where_the_engine_is_unknown():
     c = plan_footprint(task, planner, 8, 10)
     mjx = plan_footprint(task, planner, 8, 10, "mjx")
     assert c.bytes > mjx.bytes > 0
+    for unknown in ("auto", "warp"):
+        assert plan_footprint(task, planner, 8, 10, unknown).bytes == c.bytes
     assert plan_footprint(task, planner, 16, 10).bytes > c.bytes

@@ -7,7 +7,7 @@ import math
 
 import pytest
 
-from sbnc.experiments.resume import ResumeError, check_partial
+from sbnc.experiments.resume import ResumeError, check_partial, finished_planners
 
 CONFIG = {"task": "pendulum", "thetas": [0.3], "seeds": 1, "iterations": 2}
 SWEEP = dict(config_json=CONFIG, planners=("mppi", "dial"), thetas=1, seeds=1, iterations=2)
@@ -49,7 +49,9 @@ def test_a_planner_without_the_search_cost_is_not_kept_or_checked(tmp_path):
     payload = good()
     payload["search_final"] = {}
     payload["history"] = {}
-    assert read(tmp_path, payload)["final"] == {"mppi": [[1.5]]}
+    raw = read(tmp_path, payload)
+    assert raw["final"] == {"mppi": [[1.5]]}
+    assert finished_planners(raw) == []
 
 
 def damaged(field, value):

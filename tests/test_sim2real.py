@@ -25,6 +25,7 @@ from sim2real.evaluate import (
     POLICIES,
     Sim2RealConfig,
     draw_f_real,
+    draw_runs,
     evaluate,
     lower_cost_plans,
     summarise,
@@ -205,11 +206,11 @@ def test_f_real_and_the_estimate_noise_follow_the_configured_ranges(tmp_path):
     kv = np.asarray(drawn["actuator_biasprm"][:, :, 2] / published["actuator_biasprm"][:, :, 2])
     np.testing.assert_allclose(kv, 0.3, rtol=1e-6)
 
-    def run(ranges):
-        config = Sim2RealConfig(
+    def config(ranges, models=2, states=2):
+        return Sim2RealConfig(
             checkpoint=str(path),
-            models=2,
-            states=2,
+            models=models,
+            states=states,
             iterations=1,
             samples=2,
             state_noise=True,
@@ -217,9 +218,17 @@ def test_f_real_and_the_estimate_noise_follow_the_configured_ranges(tmp_path):
             mpc_steps=0,
             backend="c",
         )
-        return evaluate(config, progress=False)
 
-    default, changed = run(PUBLISHED_RANDOMIZATION), run(weak)
+    # What the policies observe is the true state plus the configured estimate noise (qvel
+    # has no renormalised quaternion in it).
+    for ranges in (PUBLISHED_RANDOMIZATION, weak):
+        runs = draw_runs(config(ranges, models=4, states=16), crane)
+        noise = np.asarray(runs.observed.qvel - runs.s0.qvel)
+        assert np.std(noise) == pytest.approx(ranges.state_noise_std, rel=0.1)
+
+    default, changed = (
+        evaluate(config(r), progress=False) for r in (PUBLISHED_RANDOMIZATION, weak)
+    )
     assert json.loads(json.dumps(changed["config"]))["randomization"]["kv"] == [0.3, 0.3]
     assert default["config"]["randomization"] == asdict(PUBLISHED_RANDOMIZATION)
     # The zero prior's plan is the nominal one: its cost differs only through f_real.
