@@ -11,6 +11,7 @@ import json
 from dataclasses import dataclass
 from typing import Any
 
+from sbnc.infra.validation import check_int, check_positive
 from sbnc.planners import PLANNER_NAMES, Planner, make_planner
 from sbnc.tasks import TASK_NAMES
 from sbnc.tasks.crane import PUBLISHED_RANDOMIZATION, WIDE_RANDOMIZATION, CraneRandomization
@@ -96,24 +97,22 @@ class SelfPlayConfig:
             "train_batch_size",
             "patience",
         ):
-            value = getattr(self, name)
-            if not (isinstance(value, int) and value >= 1):
-                raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
-        if self.num_samples is not None and not self.num_samples >= 1:
-            raise ValueError(f"num_samples must be >= 1, got {self.num_samples}")
-        if not self.states_per_iteration >= 2:
-            raise ValueError(
-                "states_per_iteration must be >= 2 (a training and a validation "
-                f"sample), got {self.states_per_iteration}"
-            )
-        if not 0.0 < self.val_fraction < 1.0:
-            raise ValueError(f"val_fraction must be in (0, 1), got {self.val_fraction}")
-        if not self.learning_rate > 0:
-            raise ValueError(f"learning_rate must be positive, got {self.learning_rate}")
-        if not (self.hidden and all(isinstance(h, int) and h >= 1 for h in self.hidden)):
+            check_int(name, getattr(self, name), 1)
+        # A training and a validation sample at least.
+        check_int("states_per_iteration", self.states_per_iteration, 2)
+        check_int("seed", self.seed, 0)
+        if self.num_samples is not None:
+            check_int("num_samples", self.num_samples, 1)
+        if self.noise_level is not None:
+            check_positive("noise_level", self.noise_level)
+        check_positive("learning_rate", self.learning_rate)
+        check_positive("val_fraction", self.val_fraction)
+        if not self.val_fraction < 1:
+            raise ValueError(f"val_fraction must be in (0, 1), got {self.val_fraction!r}")
+        if not isinstance(self.hidden, tuple | list) or not self.hidden:
             raise ValueError(f"hidden must be positive layer widths, got {self.hidden!r}")
-        if not (isinstance(self.seed, int) and self.seed >= 0):
-            raise ValueError(f"seed must be an integer >= 0, got {self.seed!r}")
+        for width in self.hidden:
+            check_int("hidden layer width", width, 1)
         if self.conditioned and not self.randomize:
             raise ValueError(
                 "a conditioned prior needs randomised self-play (randomize): under the "

@@ -413,6 +413,26 @@ def test_a_run_stopped_between_its_iteration_and_latest_checkpoint_resumes(full_
         assert untimed(resumed["history"]) == untimed(summary["history"]), case
 
 
+@pytest.mark.parametrize(
+    ("field", "value", "needle"),
+    [
+        ("batch_size", True, "batch_size must be an integer >= 1, got True"),
+        ("seed", True, "seed must be an integer >= 0, got True"),
+        ("num_samples", 2.5, "num_samples must be an integer >= 1, got 2.5"),
+        ("states_per_iteration", 1, "states_per_iteration must be an integer >= 2, got 1"),
+        ("learning_rate", float("inf"), "learning_rate must be a finite number > 0, got inf"),
+        ("noise_level", float("nan"), "noise_level must be a finite number > 0, got nan"),
+        ("val_fraction", 1.0, "val_fraction must be in (0, 1), got 1.0"),
+        ("hidden", (32, True), "hidden layer width must be an integer >= 1, got True"),
+        ("hidden", (), "hidden must be positive layer widths, got ()"),
+    ],
+)
+def test_a_self_play_configuration_refuses_what_the_planners_refuse(field, value, needle):
+    with pytest.raises(ValueError) as err:
+        dataclasses.replace(TINY, **{field: value})
+    assert str(err.value) == needle
+
+
 def test_a_folder_without_a_complete_checkpoint_says_so(tmp_path):
     checkpoints = tmp_path / "checkpoints"
     checkpoints.mkdir()
