@@ -116,7 +116,7 @@ def to_cpu(tree: Any) -> Any:
 
 
 def save_checkpoint(path: str | Path, checkpoint: dict[str, Any]) -> None:
-    """Write a checkpoint dictionary atomically (see :func:`sbnc.io.write_atomic`)."""
+    """Write a checkpoint dictionary atomically (see :func:`sbnc.io.files.write_atomic`)."""
     buffer = io.BytesIO()
     torch.save(checkpoint, buffer)
     write_atomic(path, lambda f: f.write(buffer.getbuffer()))

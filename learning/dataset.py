@@ -26,7 +26,7 @@ import numpy as np
 from learning.prior import Prior, warm_start
 from sbnc.backends import Backend, default_backend
 from sbnc.infra.progress import bar
-from sbnc.io.files import write_npz
+from sbnc.io.files import dumps_json, write_npz
 from sbnc.io.outputs import one_line
 from sbnc.planners import Planner
 from sbnc.tasks import ModelParams, SimState, Task
@@ -275,7 +275,7 @@ def save_dataset(path: str | Path, dataset: Dataset, meta: dict[str, Any]) -> No
         ValueError: if the samples are not fit to train on; nothing is written then.
     """
     check_dataset(dataset, str(path))
-    write_npz(path, **dataset._asdict(), meta=np.array(json.dumps(meta)))
+    write_npz(path, **dataset._asdict(), meta=np.array(dumps_json(meta)))
 
 
 def load_dataset(path: str | Path, task: Task | None = None) -> tuple[Dataset, dict[str, Any]]:

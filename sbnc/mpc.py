@@ -127,12 +127,14 @@ def control_step(
 
 @partial(jax.jit, static_argnums=(0, 1, 2, 3))
 def control_steps(
-    planner, task, backend, iterations, params, real_params, state, observed, x0, keys
-):
-    """:func:`control_step` for a batch of states (leading axis B), jitted."""
-    return jax.vmap(partial(control_step, planner, task, backend, iterations))(
-        params, real_params, state, observed, x0, keys
-    )
+    planner: Planner, task: Task, backend: Backend, iterations: int, *batch: Any
+) -> tuple[Any, ...]:
+    """:func:`control_step` for a batch of states, jitted.
+
+    ``batch`` is control_step's ``params, real_params, state, observed, x0, key``, each
+    with a leading axis B.
+    """
+    return jax.vmap(partial(control_step, planner, task, backend, iterations))(*batch)
 
 
 def final_readings(

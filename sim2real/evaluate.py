@@ -26,8 +26,10 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
+    import jax
+
     from sbnc.planners import Planner
-    from sbnc.tasks import Task
+    from sbnc.tasks import ModelParams, Task
 
 from sbnc.tasks.crane import PUBLISHED_RANDOMIZATION, CraneRandomization
 
@@ -113,7 +115,13 @@ PRESETS: dict[str, Sim2RealConfig] = {
 }
 
 
-def draw_f_real(task, key, models: int, randomize: bool, ranges: Any = None):
+def draw_f_real(
+    task: Task,
+    key: jax.Array,
+    models: int,
+    randomize: bool,
+    ranges: CraneRandomization | None = None,
+) -> ModelParams:
     """M parameter sets: draws from ``ranges``, or M copies of the nominal (f_sim) values."""
     import jax
     import jax.numpy as jnp

@@ -405,7 +405,7 @@ def test_selfplay_resume_cleans_leftovers_and_opens_no_idle_writer(tmp_path, cap
         return sorted(p.relative_to(out) for p in (out / "tb").rglob("events.out.tfevents.*"))
 
     before = events()
-    # What a killed atomic write leaves (sbnc.io.write_atomic's naming), and a file that
+    # What a killed atomic write leaves (sbnc.io.files.write_atomic's naming), and a file that
     # only looks like one.
     leftovers = [
         out / "checkpoints" / ".latest.pt.99999.0123456789abcdef0123456789abcdef.tmp",

@@ -89,11 +89,9 @@ def bucket(n: int) -> int:
     return 2 ** round(math.log2(max(n, 1)))
 
 
-def calibration_key(
-    task: TaskProtocol, states: int, sequences: int, device_kind: str, host: str | None = None
-) -> str:
+def calibration_key(task: TaskProtocol, states: int, sequences: int, device_kind: str) -> str:
     """The cache key of a calibration: machine, versions, task and shape bucket."""
-    host = host or f"{platform_module.node()}/{os.cpu_count()}cpu"
+    host = f"{platform_module.node()}/{os.cpu_count()}cpu"
     return (
         f"{host}|{device_kind}|jax{jax.__version__}|mujoco{mujoco.__version__}|{task.name}|"
         f"{bucket(states)}x{bucket(sequences)}x{task.horizon_steps}"
@@ -101,18 +99,18 @@ def calibration_key(
 
 
 def rollout_costs_fn(
-    task: TaskProtocol, backend: Backend, states: int, sequences: int, seed: int = 0
+    task: TaskProtocol, backend: Backend, states: int, sequences: int
 ) -> Callable[[], jax.Array]:
     """A jitted call that rolls out ``states`` x ``sequences`` random plans and costs them.
 
     Every state is the task's initial state under its nominal parameters; the plans are
-    the nominal controls plus seeded Gaussian noise of 0.3, clipped. Returns a
+    the nominal controls plus Gaussian noise of 0.3 (PRNG key 0), clipped. Returns a
     zero-argument function giving the (states, sequences) costs.
     """
     s0 = jax.tree.map(lambda a: jnp.broadcast_to(a, (states, *a.shape)), task.initial_state())
     params = jax.tree.map(lambda a: jnp.broadcast_to(a, (states, *a.shape)), task.nominal_params())
     nominal = task.nominal_controls()
-    noise = jax.random.normal(jax.random.PRNGKey(seed), (states, sequences, *nominal.shape))
+    noise = jax.random.normal(jax.random.PRNGKey(0), (states, sequences, *nominal.shape))
     x = task.clip_controls(nominal + 0.3 * noise)
 
     # Imported here: the rollout module imports the backends package, which imports this one.

@@ -118,7 +118,7 @@ def check_partial(
         )
     if not isinstance(raw.get("engine"), str):
         raise ResumeError(f"{shown}: names no engine")
-    shapes = {"final": (thetas, seeds), "search_final": (thetas, seeds)}
+    shapes = {field: (thetas, seeds) for field in PER_RUN}
     shapes["history"] = (thetas, seeds, iterations)
     for field in (*shapes, "configs", "wall_s"):
         if not isinstance(raw.get(field, {}), dict):

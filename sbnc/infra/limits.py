@@ -90,25 +90,21 @@ class Footprint:
         return Footprint(self.bytes + other.bytes, f"{self.what} + {other.what}")
 
 
-def check_bytes(request: str, need: Footprint, memory: int | None = None) -> None:
+def check_bytes(request: str, need: Footprint) -> None:
     """Raise :class:`SizeError` if ``need`` exceeds the host's (or accelerator's) memory.
 
     Args:
         request: the flags asked for, for the message (e.g. ``"--samples 100000000"``).
-        need: the lower bound on the run's memory.
-        memory: the memory to compare with; default :func:`host_memory`, and the
-            accelerator's memory as well when JAX has one.
+        need: the lower bound on the run's memory, compared with :func:`host_memory` and,
+            when JAX has an accelerator, its memory as well.
     """
     limits = []
-    if memory is not None:
-        limits.append((memory, "memory"))
-    else:
-        host = host_memory()
-        if host is not None:
-            limits.append((host, "memory on this machine"))
-        device = device_memory()
-        if device is not None:
-            limits.append((device[0], f"memory on the {device[1]}"))
+    host = host_memory()
+    if host is not None:
+        limits.append((host, "memory on this machine"))
+    device = device_memory()
+    if device is not None:
+        limits.append((device[0], f"memory on the {device[1]}"))
     for limit, where in limits:
         if need.bytes > limit:
             raise SizeError(

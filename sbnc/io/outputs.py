@@ -12,7 +12,7 @@ A command that owns a run folder (``selfplay``, ``table1``, ``sim2real``) holds
 marked as a run folder by ``FOLDER/.sbnc.lock``, with the holder's pid, host and command
 in ``FOLDER/.sbnc.lock.holder``. The kernel drops the lock when its holder dies, so a lock
 left by a killed run is taken over by the next one. Taking the lock also removes the
-temporaries that killed atomic writes (:func:`sbnc.io.write_atomic`) left in the folder.
+temporaries that killed atomic writes (:func:`sbnc.io.files.write_atomic`) left in the folder.
 """
 
 from __future__ import annotations
@@ -36,7 +36,7 @@ LOCK_NAME = ".sbnc.lock"
 HOLDER_NAME = ".sbnc.lock.holder"
 """The sidecar naming the lock's holder (pid, host, command, since), JSON."""
 
-# What sbnc.io.write_atomic (and the probe below) name their temporaries:
+# What sbnc.io.files.write_atomic (and the probe below) name their temporaries:
 # .NAME.PID.HEX32.tmp in the target's folder.
 TEMPORARY = re.compile(r"\..+\.(\d+)\.[0-9a-f]{32}\.tmp")
 
@@ -61,7 +61,7 @@ def _reason(err: OSError) -> str:
 def _probe(folder: Path, name: str = "sbnc-probe") -> None:
     """Make ``folder`` (and missing parents), write and remove a file in it, undo the folders.
 
-    The probe file is named like :func:`sbnc.io.write_atomic`'s temporary for ``name``,
+    The probe file is named like :func:`sbnc.io.files.write_atomic`'s temporary for ``name``,
     so a name too long for the file system fails here too.
 
     Raises:
@@ -130,7 +130,7 @@ def check_file(flag: str, path: str | Path) -> Path:
     if raw.endswith(("/", os.sep)) or path.name in ("", ".", ".."):
         raise OutputError(f"{flag} {shown}: names a folder; give a file path")
     if path.is_symlink():
-        # Results are written through a link to its target (sbnc.io.write_atomic), which
+        # Results are written through a link to its target (sbnc.io.files.write_atomic), which
         # is then the path to check; a link that never reaches a file is refused.
         try:
             os.stat(path)
@@ -207,7 +207,7 @@ def check_outputs(
 def remove_temporaries(folder: str | Path) -> list[Path]:
     """Remove the temporaries killed atomic writes left under ``folder``; returns them.
 
-    Only files named like :func:`sbnc.io.write_atomic`'s temporaries
+    Only files named like :func:`sbnc.io.files.write_atomic`'s temporaries
     (``.NAME.PID.HEX.tmp``) are removed, never those of this process, and subfolders
     that are run folders of their own (they hold a lock file) are left to their owners.
     Call it while holding the folder's lock: no other process then writes there.

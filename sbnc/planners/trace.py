@@ -14,18 +14,13 @@ number exists (e.g. the root's cost before the first expansion).
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from sbnc.io.files import write_atomic, write_json
+from sbnc.io.files import finite_or_none, write_atomic, write_json
 from sbnc.planners.state import PlannerState
-
-
-def _finite_or_none(value: float) -> float | None:
-    return float(value) if math.isfinite(value) else None
 
 
 def search_trace(state: PlannerState) -> dict[str, Any]:
@@ -57,8 +52,8 @@ def search_trace(state: PlannerState) -> dict[str, Any]:
             "theta": float(theta[i]),
             "psi": float(psi[i]),
             "visits": int(visits[i]),
-            "value": _finite_or_none(value_sum[i] / count[i]) if count[i] > 0 else None,
-            "cost": _finite_or_none(cost[i]),
+            "value": finite_or_none(value_sum[i] / count[i]) if count[i] > 0 else None,
+            "cost": finite_or_none(cost[i]),
         }
         for i in range(n)
     ]
