@@ -115,7 +115,7 @@ class SelfPlay:
         config: SelfPlayConfig,
         out: str | Path,
         resume: bool = False,
-        progress: bool = True,
+        progress: bool = False,
         device: str | torch.device | None = None,
     ) -> None:
         self.config, self.out, self.progress = config, Path(out), progress
@@ -403,7 +403,7 @@ def run_selfplay(
     config: SelfPlayConfig,
     out: str | Path,
     resume: bool = False,
-    progress: bool = True,
+    progress: bool = False,
     device: str | torch.device | None = None,
 ) -> dict:
     """Run self-play in ``out`` (see :class:`SelfPlay` for the arguments and errors)."""

@@ -230,7 +230,15 @@ class SelfPlay(Command["SelfPlayConfig"]):
             f"{config.batch_size} --planner-iterations {steps} --samples {planner.num_samples} "
             f"--states {config.states_per_iteration} --iterations {config.learning_iterations}"
         )
-        check_plan_size(request, task, planner, config.batch_size, steps, extra=datasets)
+        check_plan_size(
+            request,
+            task,
+            planner,
+            config.batch_size,
+            steps,
+            extra=datasets,
+            backend=config.backend or "auto",
+        )
 
     def shape(self, config: SelfPlayConfig) -> Shape:
         return config.task, config.batch_size, config.make_planner()
@@ -241,7 +249,7 @@ class SelfPlay(Command["SelfPlayConfig"]):
         from sbnc.io.provenance import device_description
 
         summary = learning.selfplay.run_selfplay(
-            config, args.out, resume=args.resume, device=args.device
+            config, args.out, resume=args.resume, progress=True, device=args.device
         )
         wall = run.elapsed()
         first, last = summary["history"][0], summary["history"][-1]

@@ -156,7 +156,8 @@ class Sim2Real(Command["Sim2RealConfig"]):
         curves = Footprint(
             3 * batch * steps * (FLOAT + PY_FLOAT), f"3 policies x {batch} runs x {steps} costs"
         )
-        check_plan_size(request, task, planner, batch, steps, extra=curves)
+        engine = config.backend or "auto"
+        check_plan_size(request, task, planner, batch, steps, extra=curves, backend=engine)
         if config.mpc_steps:
             check_plan_size(
                 f"{request} --mpc-steps {config.mpc_steps} "
@@ -166,6 +167,7 @@ class Sim2Real(Command["Sim2RealConfig"]):
                 batch,
                 config.mpc_iterations,
                 mpc_steps=config.mpc_steps,
+                backend=engine,
             )
 
     def shape(self, config: Sim2RealConfig) -> Shape:
@@ -194,7 +196,7 @@ class Sim2Real(Command["Sim2RealConfig"]):
                     flush=True,
                 )
 
-        written = write(evaluate.evaluate(config, on_open_loop=write_open_loop))
+        written = write(evaluate.evaluate(config, progress=True, on_open_loop=write_open_loop))
         print((out_dir / "sim2real.md").read_text())
         print("wrote " + ", ".join(str(p) for p in written))
         return 0

@@ -115,6 +115,7 @@ class Table1(Command["Table1Config"]):
 
         task = get_task(config.task)
         batch, steps = len(config.thetas) * config.seeds, config.iterations
+        engine = config.backend or "auto"
         # Every planner's cost histories stay in memory as Python floats for results.json.
         results = Footprint(
             len(config.planners) * batch * steps * PY_FLOAT,
@@ -127,7 +128,7 @@ class Table1(Command["Table1Config"]):
                 f"({len(config.thetas)} values) --seeds {config.seeds} --iterations {steps} "
                 f"--samples {planner.num_samples}"
             )
-            check_plan_size(request, task, planner, batch, steps, extra=results)
+            check_plan_size(request, task, planner, batch, steps, extra=results, backend=engine)
 
     def shape(self, config: Table1Config) -> Shape:
         batch = len(config.thetas) * config.seeds
@@ -155,6 +156,7 @@ class Table1(Command["Table1Config"]):
             snapshot_every=args.snapshot_every,
             on_snapshot=lambda progress: table1.write_partial_state(state, config, progress),
             started=started,
+            progress=True,
         )
         meta = run.meta(seeds=list(range(config.seeds)), total_wall_s=run.elapsed())
         rows = table1.summarise(raw, list(config.thetas))

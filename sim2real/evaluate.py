@@ -223,7 +223,7 @@ def lower_cost_plans(
 
 def evaluate(
     config: Sim2RealConfig,
-    progress: bool = True,
+    progress: bool = False,
     on_open_loop: Callable[[dict[str, Any]], None] | None = None,
 ) -> dict[str, Any]:
     """Run the open-loop and closed-loop evaluations; returns every raw number.

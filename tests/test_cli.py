@@ -323,6 +323,25 @@ def test_sizes_past_the_machine_exit_2_before_compute(
     assert_one_line_error(code, err, "more than", *needles)
 
 
+def test_the_size_check_counts_the_engine_asked_for(capsys, no_compute, monkeypatch):
+    import sbnc.infra.limits
+    from sbnc.infra.limits import plan_footprint
+    from sbnc.planners import make_planner
+    from sbnc.tasks import get_task
+
+    task, planner = get_task("pendulum"), make_planner("sbnc", "pendulum", num_samples=100_000)
+    mjx, c = (plan_footprint(task, planner, 1, 100, name).bytes for name in ("mjx", "c"))
+    # A machine between the two estimates: MJX's plan fits, the C engine's does not.
+    monkeypatch.setattr(sbnc.infra.limits, "host_memory", lambda: (mjx + c) // 2)
+    monkeypatch.setattr(sbnc.infra.limits, "device_memory", lambda: None)
+    argv = ["plan", "--task", "pendulum", "--samples", "100000", "--iterations", "100"]
+    for engine in ("c", "auto"):
+        code, _, err = run([*argv, "--backend", engine], capsys)
+        assert_one_line_error(code, err, "--samples 100000", "more than")
+    with pytest.raises(AssertionError, match="computed before refusing"):
+        main([*argv, "--backend", "mjx"])
+
+
 def test_a_size_past_any_machine_is_refused_against_this_ones_memory(capsys, no_compute):
     argv = ["plan", "--task", "pendulum", "--samples", str(2**31 - 1)]
     code, _, err = run(argv, capsys)

@@ -192,7 +192,7 @@ def test_bad_input_is_refused_before_the_evaluation(
     assert needle in err
 
 
-def test_f_real_and_the_estimate_noise_follow_the_configured_ranges(tmp_path):
+def test_f_real_and_the_estimate_noise_follow_the_configured_ranges(tmp_path, capsys):
     crane = get_task("crane")
     path = tmp_path / "crane.pt"
     save_checkpoint(path, make_checkpoint(Prior.zero(crane, hidden=(8,), seed=0), iteration=1))
@@ -226,9 +226,9 @@ def test_f_real_and_the_estimate_noise_follow_the_configured_ranges(tmp_path):
         noise = np.asarray(runs.observed.qvel - runs.s0.qvel)
         assert np.std(noise) == pytest.approx(ranges.state_noise_std, rel=0.1)
 
-    default, changed = (
-        evaluate(config(r), progress=False) for r in (PUBLISHED_RANDOMIZATION, weak)
-    )
+    # A library call shows no progress unless asked.
+    default, changed = (evaluate(config(r)) for r in (PUBLISHED_RANDOMIZATION, weak))
+    assert capsys.readouterr() == ("", "")
     assert json.loads(json.dumps(changed["config"]))["randomization"]["kv"] == [0.3, 0.3]
     assert default["config"]["randomization"] == asdict(PUBLISHED_RANDOMIZATION)
     # The zero prior's plan is the nominal one: its cost differs only through f_real.

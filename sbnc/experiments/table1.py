@@ -113,7 +113,7 @@ PRESETS: dict[str, Table1Config] = {
 
 def run_sweep(
     config: Table1Config,
-    progress: bool = True,
+    progress: bool = False,
     overrides: dict[str, dict[str, Any]] | None = None,
     done: dict[str, Any] | None = None,
     on_planner: Callable[[dict[str, Any]], None] | None = None,
