@@ -28,6 +28,7 @@ import numpy as np
 from sbnc.backends import default_backend
 from sbnc.backends.base import Backend
 from sbnc.infra.progress import bar
+from sbnc.infra.trees import batched
 from sbnc.infra.validation import check_int
 from sbnc.tasks.base import ModelParams, SimState, Task
 
@@ -200,11 +201,8 @@ def run_mpc(
     check_int("iterations", iterations, 0)
     batch = s0.qpos.shape[0]
 
-    def per_state(tree: Any) -> Any:
-        return jax.tree.map(lambda a: jnp.broadcast_to(a, (batch, *jnp.shape(a))), tree)
-
-    plans = per_state(task.nominal_controls()) if x0 is None else x0
-    params = per_state(task.nominal_params()) if params is None else params
+    plans = batched(task.nominal_controls(), batch) if x0 is None else x0
+    params = batched(task.nominal_params(), batch) if params is None else params
     real_params = params if real_params is None else real_params
     backend = default_backend() if backend is None else backend
     state, spent = s0, jnp.zeros((batch,), jnp.int32)

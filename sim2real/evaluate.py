@@ -123,15 +123,11 @@ def draw_f_real(
     ranges: CraneRandomization | None = None,
 ) -> ModelParams:
     """M parameter sets: draws from ``ranges``, or M copies of the nominal (f_sim) values."""
-    import jax
-    import jax.numpy as jnp
-
     from learning.heldout import draw_params
+    from sbnc.infra.trees import batched
 
     if not randomize:
-        return jax.tree.map(
-            lambda a: jnp.broadcast_to(a, (models, *a.shape)), task.nominal_params()
-        )
+        return batched(task.nominal_params(), models)
     return draw_params(task, key, models, ranges)
 
 

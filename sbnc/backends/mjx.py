@@ -6,9 +6,9 @@ import weakref
 from dataclasses import dataclass
 
 import jax
-import jax.numpy as jnp
 
 from sbnc.infra.diagnostics import mjx
+from sbnc.infra.trees import batched
 from sbnc.tasks.base import ModelParams, SimState, TaskProtocol, Trajectory
 
 
@@ -63,9 +63,7 @@ class MJXBackend:
             # Warp hands a batch of n models to its worlds cyclically (world w gets model
             # w mod n). Under an outer vmap the worlds are states x sequences, row-major, but
             # the models are one per state; a copy per sequence lines the two batches up.
-            per_sequence = jax.tree.map(
-                lambda a: jnp.broadcast_to(a, (controls.shape[0], *jnp.shape(a))), params
-            )
+            per_sequence = batched(params, controls.shape[0])
         data0 = data0.replace(qpos=s0.qpos, qvel=s0.qvel)
         # On a GPU, Warp's results read straight into the scan's per-step output can come
         # back as zeros (qvel did) while the carry holds the right values; a barrier makes

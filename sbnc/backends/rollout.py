@@ -16,6 +16,7 @@ import jax
 import jax.numpy as jnp
 
 from sbnc.backends import CBackend, default_backend
+from sbnc.infra.trees import batched
 from sbnc.tasks.base import ModelParams, SimState, Task
 
 
@@ -110,8 +111,6 @@ def open_loop_cost(
     """
     batch = s0_batch.qpos.shape[0]
     if params_batch is None:
-        params_batch = jax.tree.map(
-            lambda a: jnp.broadcast_to(a, (batch, *a.shape)), task.nominal_params()
-        )
+        params_batch = batched(task.nominal_params(), batch)
     backend = default_backend() if backend is None else backend
     return _open_loop_cost(task, backend, s0_batch, jnp.asarray(x_batch), params_batch)

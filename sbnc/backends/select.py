@@ -33,12 +33,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import jax
-import jax.numpy as jnp
 import mujoco
 
 from sbnc.backends.base import Backend
 from sbnc.backends.c import CBackend
 from sbnc.backends.mjx import MJXBackend
+from sbnc.infra.trees import batched
 from sbnc.io.files import write_json
 from sbnc.tasks.base import TaskProtocol
 
@@ -107,8 +107,8 @@ def rollout_costs_fn(
     the nominal controls plus Gaussian noise of 0.3 (PRNG key 0), clipped. Returns a
     zero-argument function giving the (states, sequences) costs.
     """
-    s0 = jax.tree.map(lambda a: jnp.broadcast_to(a, (states, *a.shape)), task.initial_state())
-    params = jax.tree.map(lambda a: jnp.broadcast_to(a, (states, *a.shape)), task.nominal_params())
+    s0 = batched(task.initial_state(), states)
+    params = batched(task.nominal_params(), states)
     nominal = task.nominal_controls()
     noise = jax.random.normal(jax.random.PRNGKey(0), (states, sequences, *nominal.shape))
     x = task.clip_controls(nominal + 0.3 * noise)

@@ -152,6 +152,7 @@ def run_sweep(
     from sbnc.backends import get_backend
     from sbnc.experiments.resume import finished_planners
     from sbnc.infra.progress import bar as progress_bar
+    from sbnc.infra.trees import batched
     from sbnc.tasks import get_task
 
     task = get_task(config.task)
@@ -159,7 +160,7 @@ def run_sweep(
     thetas, seeds = list(config.thetas), config.seeds
     batch = len(thetas) * seeds
     # Run b = (theta index, seed): all runs start from the same nominal state.
-    s0 = jax.tree.map(lambda a: jnp.broadcast_to(a, (batch, *a.shape)), task.initial_state())
+    s0 = batched(task.initial_state(), batch)
     levels = jnp.repeat(jnp.asarray(thetas, jnp.float32), seeds)
     trace_theta = thetas.index(NOMINAL_THETA0) if NOMINAL_THETA0 in thetas else 0
     out: dict[str, Any] = {

@@ -34,6 +34,7 @@ from sbnc.backends import default_backend
 from sbnc.backends.base import Backend
 from sbnc.backends.rollout import open_loop_cost
 from sbnc.infra.progress import advance_plan_bar, plan_bar
+from sbnc.infra.trees import batched
 from sbnc.infra.validation import (
     check_int,
     check_plan_inputs,
@@ -127,10 +128,10 @@ class Planner:
         What a :class:`Snapshot` of such a plan must hold (``jax.eval_shape``: nothing runs).
         """
         inputs = (
-            _broadcast(task.initial_state(), batch),
-            _broadcast(task.nominal_controls(), batch),
+            batched(task.initial_state(), batch),
+            batched(task.nominal_controls(), batch),
             jax.random.split(jax.random.PRNGKey(0), batch),
-            _broadcast(task.nominal_params(), batch),
+            batched(task.nominal_params(), batch),
             jnp.full((batch,), self.noise_level, jnp.float32),
         )
         return jax.eval_shape(partial(_init_batch, self, task, backend, iterations), *inputs)
@@ -245,9 +246,9 @@ class Planner:
             s0_batch = jax.tree.map(lambda a: a[None], task.initial_state())
         batch = state_batch_size(task, s0_batch)
         if x0_batch is None:
-            x0_batch = _broadcast(task.nominal_controls(), batch)
+            x0_batch = batched(task.nominal_controls(), batch)
         if params_batch is None:
-            params_batch = _broadcast(task.nominal_params(), batch)
+            params_batch = batched(task.nominal_params(), batch)
         if noise_level_batch is None:
             noise_level_batch = jnp.full((batch,), self.noise_level, jnp.float32)
         check_plan_inputs(task, s0_batch, x0_batch, key, keys, noise_level_batch)
@@ -416,11 +417,6 @@ def _plain(value: Any) -> Any:
     if callable(value):
         return value.__name__
     return value
-
-
-def _broadcast(tree: Any, batch: int) -> Any:
-    """Every array of a pytree repeated along a new leading axis of ``batch``."""
-    return jax.tree.map(lambda a: jnp.broadcast_to(a, (batch, *a.shape)), tree)
 
 
 @jax.jit
