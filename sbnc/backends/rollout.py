@@ -20,6 +20,19 @@ from sbnc.infra.trees import batched
 from sbnc.tasks.base import ModelParams, SimState, Task
 
 
+def sequence_costs(
+    task: Task, backend: Any, params: ModelParams, s0: SimState, plans: jax.Array
+) -> jax.Array:
+    """J(s0, x_i) of plans (n, K, m) rolled out together from one state (traceable).
+
+    Returns:
+        (n,) costs; a non-finite cost is +inf, so a search never prefers a diverged plan.
+    """
+    traj = backend.rollout(task, params, s0, task.knots_to_controls(plans))
+    costs = jax.vmap(task.trajectory_cost)(traj)
+    return jnp.where(jnp.isfinite(costs), costs, jnp.inf)
+
+
 def plan_costs(
     task: Task, backend: Any, s0: SimState, x: jax.Array, params: ModelParams
 ) -> jax.Array:
@@ -44,14 +57,11 @@ def plan_costs(
 
     def one(args: tuple[SimState, jax.Array, ModelParams]) -> jax.Array:
         s, plan, p = args
-        traj = backend.rollout(task, p, s, task.knots_to_controls(plan)[None])
-        return task.trajectory_cost(jax.tree.map(lambda a: a[0], traj))
+        return sequence_costs(task, backend, p, s, plan[None])[0]
 
     if isinstance(backend, CBackend):
-        costs = jax.vmap(lambda *args: one(args))(s0, x, params)
-    else:
-        costs = jax.lax.map(one, (s0, x, params))
-    return jnp.where(jnp.isfinite(costs), costs, jnp.inf)
+        return jax.vmap(lambda *args: one(args))(s0, x, params)
+    return jax.lax.map(one, (s0, x, params))
 
 
 @partial(jax.jit, static_argnums=(0, 1))
@@ -75,12 +85,7 @@ def batch_costs(
         (B, n) costs; a non-finite cost is +inf.
     """
 
-    def one(s: SimState, p: ModelParams, plans: jax.Array) -> jax.Array:
-        traj = backend.rollout(task, p, s, jax.vmap(task.knots_to_controls)(plans))
-        return jax.vmap(task.trajectory_cost)(traj)
-
-    costs = jax.vmap(one)(s0, params, x)
-    return jnp.where(jnp.isfinite(costs), costs, jnp.inf)
+    return jax.vmap(partial(sequence_costs, task, backend))(params, s0, x)
 
 
 @partial(jax.jit, static_argnums=(0, 1))

@@ -15,6 +15,7 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
+from sbnc.backends.rollout import sequence_costs
 from sbnc.planners.state import PlannerState, Proposal
 
 Array = jax.Array
@@ -44,9 +45,7 @@ def evaluate_candidates(
     eps = jax.random.normal(key, (num_samples, *x.shape), x.dtype)
     samples = task.clip_controls(x + std * eps)
     candidates = jnp.concatenate([x[None], samples], axis=0)
-    traj = state.backend.rollout(task, state.params, state.s0, task.knots_to_controls(candidates))
-    costs = jax.vmap(task.trajectory_cost)(traj)
-    return candidates, jnp.where(jnp.isfinite(costs), costs, jnp.inf)
+    return candidates, sequence_costs(task, state.backend, state.params, state.s0, candidates)
 
 
 def masked_softmax(logits: Array) -> Array:
