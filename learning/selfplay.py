@@ -187,12 +187,7 @@ class SelfPlay:
             save_checkpoint(self.checkpoints / "best.pt", checkpoint)
         # latest.pt last: a resume never starts past an iteration whose files are incomplete.
         save_checkpoint(self.checkpoints / "latest.pt", checkpoint)
-        summary = {
-            "config": self.config.to_dict(),
-            "best_iteration": run_state["best_iteration"],
-            "history": run_state["history"],
-        }
-        write_json(self.out / "summary.json", summary)
+        write_json(self.out / "summary.json", self._summary(run_state))
         # Every chunk planned so far belongs to this iteration or an earlier one.
         self.chunks.clear()
 
@@ -264,11 +259,7 @@ class SelfPlay:
         fresh = self.resumed is None
         if not fresh and done >= cfg.learning_iterations:
             # Nothing left to do: no TensorBoard writer (each would open an event file).
-            return {
-                "config": cfg.to_dict(),
-                "best_iteration": run_state["best_iteration"],
-                "history": run_state["history"],
-            }
+            return self._summary(run_state)
         # purge_step hides what a killed run logged past its last checkpoint (all of it
         # for a fresh start).
         writer = event_writer(SummaryWriter, self.out / "tb", 0 if fresh else done + 1)
@@ -300,8 +291,12 @@ class SelfPlay:
         finally:
             writer.close()
             epoch_writer.close()
+        return self._summary(run_state)
+
+    def _summary(self, run_state: dict[str, Any]) -> dict[str, Any]:
+        """What ``run`` returns and ``summary.json`` holds."""
         return {
-            "config": cfg.to_dict(),
+            "config": self.config.to_dict(),
             "best_iteration": run_state["best_iteration"],
             "history": run_state["history"],
         }
