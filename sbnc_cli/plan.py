@@ -173,7 +173,7 @@ class Plan(Command[PlanSetup]):
             1,
             args.iterations,
             mpc_steps=args.mpc_steps if mpc else 0,
-            backend=args.backend or "auto",
+            backend=args.backend,
         )
 
     def shape(self, config: PlanSetup) -> Shape:

@@ -237,7 +237,7 @@ class SelfPlay(Command["SelfPlayConfig"]):
             config.batch_size,
             steps,
             extra=datasets,
-            backend=config.backend or "auto",
+            backend=config.backend,
         )
 
     def shape(self, config: SelfPlayConfig) -> Shape:

@@ -156,8 +156,7 @@ class Sim2Real(Command["Sim2RealConfig"]):
         curves = Footprint(
             3 * batch * steps * (FLOAT + PY_FLOAT), f"3 policies x {batch} runs x {steps} costs"
         )
-        engine = config.backend or "auto"
-        check_plan_size(request, task, planner, batch, steps, extra=curves, backend=engine)
+        check_plan_size(request, task, planner, batch, steps, extra=curves, backend=config.backend)
         if config.mpc_steps:
             check_plan_size(
                 f"{request} --mpc-steps {config.mpc_steps} "
@@ -167,7 +166,7 @@ class Sim2Real(Command["Sim2RealConfig"]):
                 batch,
                 config.mpc_iterations,
                 mpc_steps=config.mpc_steps,
-                backend=engine,
+                backend=config.backend,
             )
 
     def shape(self, config: Sim2RealConfig) -> Shape:

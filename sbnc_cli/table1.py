@@ -115,7 +115,6 @@ class Table1(Command["Table1Config"]):
 
         task = get_task(config.task)
         batch, steps = len(config.thetas) * config.seeds, config.iterations
-        engine = config.backend or "auto"
         # Every planner's cost histories stay in memory as Python floats for results.json.
         results = Footprint(
             len(config.planners) * batch * steps * PY_FLOAT,
@@ -128,7 +127,9 @@ class Table1(Command["Table1Config"]):
                 f"({len(config.thetas)} values) --seeds {config.seeds} --iterations {steps} "
                 f"--samples {planner.num_samples}"
             )
-            check_plan_size(request, task, planner, batch, steps, extra=results, backend=engine)
+            check_plan_size(
+                request, task, planner, batch, steps, extra=results, backend=config.backend
+            )
 
     def shape(self, config: Table1Config) -> Shape:
         batch = len(config.thetas) * config.seeds

@@ -159,7 +159,7 @@ def _leaves(task: Any) -> list:
 
 
 def plan_footprint(
-    task: Any, planner: Any, batch: int, iterations: int, backend: str = "c"
+    task: Any, planner: Any, batch: int, iterations: int, backend: str | None = None
 ) -> Footprint:
     """The memory one jitted ``plan`` call of ``batch`` states needs, with :data:`MARGIN`.
 
@@ -174,7 +174,8 @@ def plan_footprint(
         batch: states planned in one call.
         iterations: SBPC iterations per plan.
         backend: the rollout engine's name; anything but ``"mjx"`` (the JAX
-            implementation, on any device) counts the C engine's host buffers, the larger.
+            implementation, on any device) counts the C engine's host buffers, the larger,
+            and so does None (``auto``, not yet chosen).
     """
     rollouts = planner.num_samples + 1
     horizon = task.horizon_steps
@@ -211,7 +212,7 @@ def check_plan_size(
     iterations: int,
     extra: Footprint | None = None,
     mpc_steps: int = 0,
-    backend: str = "c",
+    backend: str | None = None,
 ) -> None:
     """Refuse a plan (or MPC episode) that cannot fit this machine; see the module doc.
 
