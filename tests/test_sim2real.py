@@ -418,6 +418,51 @@ def test_paired_differences_of_two_runs_on_the_same_cells(tmp_path):
     assert done.returncode == 2 and "a run has no closed loop" in done.stderr
 
 
+def test_prior_on_runs_costs_other_priors_on_a_results_own_runs(checkpoint, tmp_path):
+    raw = evaluate(tiny_config(checkpoint, mpc_steps=0, models=2), progress=False)
+    result = tmp_path / "s2r.json"
+    result.write_text(json.dumps(raw))
+    # A second prior: other weights, so its plans and costs differ from the first's.
+    other = Prior.zero(get_task("pendulum"), hidden=(8,), seed=0)
+    with torch.no_grad():
+        for p in other.net.parameters():
+            p.add_(0.5)
+    other_path = tmp_path / "other.pt"
+    save_checkpoint(other_path, make_checkpoint(other, iteration=1))
+    other_raw = evaluate(
+        tiny_config(other_path, mpc_steps=0, models=2, iterations=1), progress=False
+    )
+    out = tmp_path / "scored.json"
+    args = ["--result", str(result), "--checkpoint", f"own={checkpoint}"]
+    done = run_benchmark(
+        "prior_on_runs.py", *args, "--checkpoint", f"other={other_path}", "--json", str(out)
+    )
+    assert done.returncode == 0, done.stderr
+    scored = json.loads(out.read_text())["results"][str(result)]
+    own, second = scored["checkpoints"]["own"], scored["checkpoints"]["other"]
+    stored = np.asarray(raw["final_all"]["pi_LM"])
+    # Redrawn on the same engine, the result's own prior costs what the result stored...
+    np.testing.assert_allclose(own["costs"], stored, rtol=1e-6)
+    assert scored["redrawn_pi_LM"] == pytest.approx(stored.mean())
+    # ...and another prior costs what its own evaluation of the same runs gives.
+    np.testing.assert_allclose(second["costs"], other_raw["final_all"]["pi_LM"], rtol=1e-6)
+    assert second["costs"] != own["costs"]
+    sbpc = np.mean(raw["final_all"]["pi_SBPC"])
+    assert second["ratio"] == pytest.approx(np.mean(second["costs"]) / sbpc)
+    d = np.subtract(second["costs"], own["costs"])
+    assert second["minus_first"]["mean"] == pytest.approx(d.mean())
+    assert second["minus_first"]["lower"] == int((d < 0).sum())
+    # Bad input: one line, exit 2, and an existing --json is kept.
+    before = out.read_text()
+    done = run_benchmark("prior_on_runs.py", *args, "--json", str(out))
+    assert done.returncode == 2 and "exists; it is not overwritten" in done.stderr
+    assert out.read_text() == before
+    done = run_benchmark("prior_on_runs.py", "--result", str(result), "--checkpoint", "x.pt")
+    assert done.returncode == 2 and "expected NAME=PATH" in done.stderr
+    done = run_benchmark("prior_on_runs.py", *args[:2], "--checkpoint", "a=missing.pt")
+    assert done.returncode == 2 and "no such file: missing.pt" in done.stderr
+
+
 def test_the_warm_start_benchmark_replans_the_evaluations_own_runs(checkpoint, tmp_path):
     config = tiny_config(checkpoint, mpc_steps=0)
     raw = evaluate(config, progress=False)

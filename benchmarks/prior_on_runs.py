@@ -1,0 +1,150 @@
+"""The prior's plan alone (pi_LM) of other checkpoints, on the runs of finished sim2real results.
+
+``sbnc sim2real`` plans pi_SBPC and pi_SBPC+LM for 100 iterations per run, which is most of
+its time; pi_LM is one forward pass and one rollout. This redraws each result's runs from
+its stored settings (the same f_real models, held-out states and observations), costs each
+``--checkpoint``'s plan alone on them, re-simulated open loop from the true states under
+f_real, and divides by the result's own mean pi_SBPC final cost, which no prior changes.
+So one set of committed results scores any number of new priors in a minute or so.
+
+For each result it prints, per checkpoint, pi_LM's mean final cost and its ratio to
+pi_SBPC; and against the first checkpoint, the paired mean difference with its 95% interval
+(normal, sample standard deviation) and in how many runs the checkpoint is lower. The
+column ``stored`` is the result's own pi_LM (its own checkpoint, on its own engine), and
+``redrawn`` the same checkpoint costed here: their difference shows that the runs were
+redrawn as the result drew them.
+
+Usage:
+    python benchmarks/prior_on_runs.py --result docs/bench/.../sim2real_beyond.json.gz \\
+        --checkpoint shipped=checkpoints/crane_prior_conditioned.pt \\
+        --checkpoint new=runs/new.pt [--backend c] [--json out.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from common import host_metadata
+from sim2real_paired import load_run
+
+from sbnc.io.files import write_json
+
+
+def result_config(run: dict[str, Any], checkpoint: str, backend: str) -> Any:
+    """The result's ``Sim2RealConfig``, with another checkpoint and engine."""
+    from sbnc.tasks.crane import CraneRandomization
+    from sim2real.evaluate import Sim2RealConfig
+
+    stored = dict(run["config"])
+    known = {f.name for f in dataclasses.fields(Sim2RealConfig)}
+    values = {k: v for k, v in stored.items() if k in known}
+    values["randomization"] = CraneRandomization(
+        **{k: tuple(v) if isinstance(v, list) else v for k, v in stored["randomization"].items()}
+    )
+    return Sim2RealConfig(**{**values, "checkpoint": checkpoint, "backend": backend})
+
+
+def prior_costs(run: dict[str, Any], checkpoint: str, backend_name: str) -> np.ndarray:
+    """Per run, pi_LM's final cost for ``checkpoint`` on the result's runs."""
+    from learning import load_prior, warm_start
+    from sbnc.backends import get_backend
+    from sbnc.backends.rollout import open_loop_cost
+    from sbnc.tasks import get_task
+    from sim2real.evaluate import draw_runs
+
+    config = result_config(run, checkpoint, backend_name)
+    task = get_task(config.task_name())
+    backend = get_backend(backend_name)
+    runs = draw_runs(config, task)
+    plans = warm_start(load_prior(checkpoint, task), task, runs.observed, runs.params)
+    return np.asarray(open_loop_cost(task, runs.s0, plans, backend, runs.params))
+
+
+def paired(new: np.ndarray, old: np.ndarray) -> dict[str, float]:
+    """Mean of ``new - old`` with its 95% half-width, and how many runs ``new`` is lower in."""
+    d = new - old
+    half = 1.96 * float(np.std(d, ddof=1)) / np.sqrt(d.size) if d.size > 1 else float("nan")
+    return {"mean": float(d.mean()), "half_width": half, "lower": int((d < 0).sum())}
+
+
+def score(
+    path: Path, checkpoints: dict[str, str], backend: str
+) -> tuple[dict[str, Any], list[str]]:
+    """One result's row per checkpoint, and the lines that print it."""
+    run = load_run(path)
+    sbpc = float(np.mean(run["final_all"]["pi_SBPC"]))
+    stored = np.asarray(run["final_all"]["pi_LM"])
+    own = prior_costs(run, run["config"]["checkpoint"], backend)
+    lines = [
+        f"{path.name}: {stored.size} runs, pi_SBPC {sbpc:.4f}; its own pi_LM stored "
+        f"{stored.mean():.4f}, redrawn {own.mean():.4f} (largest run difference "
+        f"{np.abs(own - stored).max():.2e})"
+    ]
+    rows, first = {}, None
+    for name, checkpoint in checkpoints.items():
+        costs = prior_costs(run, checkpoint, backend)
+        row = {"pi_LM": float(costs.mean()), "ratio": float(costs.mean()) / sbpc}
+        line = f"  {name}: pi_LM {row['pi_LM']:.4f} ({row['ratio']:.3f} x pi_SBPC)"
+        if first is None:
+            first = costs
+        else:
+            row["minus_first"] = p = paired(costs, first)
+            line += (
+                f", minus {next(iter(checkpoints))} {p['mean']:+.4f} ± {p['half_width']:.4f}"
+                f" (lower in {p['lower']} of {costs.size})"
+            )
+        rows[name] = {**row, "costs": costs.tolist()}
+        lines.append(line)
+    result = {
+        "pi_SBPC": sbpc,
+        "stored_pi_LM": float(stored.mean()),
+        "redrawn_pi_LM": float(own.mean()),
+        "checkpoints": rows,
+    }
+    return result, lines
+
+
+def parse_checkpoint(text: str) -> tuple[str, str]:
+    """``NAME=PATH`` of ``--checkpoint``."""
+    name, sep, path = text.partition("=")
+    if not sep or not name or not path:
+        raise argparse.ArgumentTypeError(f"expected NAME=PATH, got {text!r}")
+    return name, path
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Score the checkpoints on every result; returns the exit status."""
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--result", type=Path, action="append", required=True)
+    parser.add_argument("--checkpoint", type=parse_checkpoint, action="append", required=True)
+    parser.add_argument("--backend", default="c", choices=("auto", "mjx", "c", "warp"))
+    parser.add_argument("--json", type=Path)
+    args = parser.parse_args(argv)
+    checkpoints = dict(args.checkpoint)
+    if len(checkpoints) != len(args.checkpoint):
+        parser.error("each --checkpoint needs its own NAME")
+    missing = [p for p in (*args.result, *map(Path, checkpoints.values())) if not p.is_file()]
+    if missing:
+        parser.error(f"no such file: {missing[0]}")
+    if args.json is not None and args.json.exists():
+        parser.error(f"{args.json} exists; it is not overwritten")
+    results = {}
+    for path in args.result:
+        try:
+            results[str(path)], lines = score(path, checkpoints, args.backend)
+        except ValueError as error:
+            print(f"prior_on_runs: {error}", file=sys.stderr)
+            return 2
+        print("\n".join(lines), flush=True)
+    if args.json is not None:
+        write_json(args.json, {"host": host_metadata(backend=args.backend), "results": results})
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
