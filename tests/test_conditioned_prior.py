@@ -231,13 +231,13 @@ def test_the_shipped_conditioned_prior_plans_for_the_model_it_is_given():
     selfplay, refit = (
         build_parser().parse_args(shlex.split(line)[1:])
         for line in readme.read_text().splitlines()
-        if line.startswith("sbnc ") and "runs/wide8" in line
+        if line.startswith("sbnc ") and "runs/wider8" in line
     )
     assert (selfplay.command, refit.command, refit.run) == ("selfplay", "refit", selfplay.out)
     config = with_training(SELFPLAY.config(selfplay), training_overrides(refit))
     assert checkpoint["config"] == refit_provenance(config, refit.run, refit.seed)
     # The refit read every dataset the README's run writes.
-    assert checkpoint["iteration"] == selfplay.iterations == 8
+    assert checkpoint["iteration"] == selfplay.iterations == 6
     assert checkpoint["hidden"] == [512, 512, 512]
     s0 = crane.sample_initial_states(jax.random.PRNGKey(3), 8)
     light, heavy = (
