@@ -9,10 +9,10 @@ So one set of committed results scores any number of new priors in a minute or s
 
 For each result it prints, per checkpoint, pi_LM's mean final cost and its ratio to
 pi_SBPC; and against the first checkpoint, the paired mean difference with its 95% interval
-(normal, sample standard deviation) and in how many runs the checkpoint is lower. The
-column ``stored`` is the result's own pi_LM (its own checkpoint, on its own engine), and
-``redrawn`` the same checkpoint costed here: their difference shows that the runs were
-redrawn as the result drew them.
+(normal, sample standard deviation) and in how many runs the checkpoint is lower. It also
+prints the result's stored pi_LM: passing the prior the result was made with (the file as
+it was then; the result keeps only its path) checks that the runs were redrawn as the
+result drew them, to the engines' difference if ``--backend`` is not the result's.
 
 Usage:
     python benchmarks/prior_on_runs.py --result docs/bench/.../sim2real_beyond.json.gz \\
@@ -30,7 +30,7 @@ from typing import Any
 
 import numpy as np
 from common import host_metadata
-from sim2real_paired import load_run
+from sim2real_paired import difference, load_run
 
 from sbnc.io.files import write_json
 
@@ -65,13 +65,6 @@ def prior_costs(run: dict[str, Any], checkpoint: str, backend_name: str) -> np.n
     return np.asarray(open_loop_cost(task, runs.s0, plans, backend, runs.params))
 
 
-def paired(new: np.ndarray, old: np.ndarray) -> dict[str, float]:
-    """Mean of ``new - old`` with its 95% half-width, and how many runs ``new`` is lower in."""
-    d = new - old
-    half = 1.96 * float(np.std(d, ddof=1)) / np.sqrt(d.size) if d.size > 1 else float("nan")
-    return {"mean": float(d.mean()), "half_width": half, "lower": int((d < 0).sum())}
-
-
 def score(
     path: Path, checkpoints: dict[str, str], backend: str
 ) -> tuple[dict[str, Any], list[str]]:
@@ -79,11 +72,9 @@ def score(
     run = load_run(path)
     sbpc = float(np.mean(run["final_all"]["pi_SBPC"]))
     stored = np.asarray(run["final_all"]["pi_LM"])
-    own = prior_costs(run, run["config"]["checkpoint"], backend)
     lines = [
-        f"{path.name}: {stored.size} runs, pi_SBPC {sbpc:.4f}; its own pi_LM stored "
-        f"{stored.mean():.4f}, redrawn {own.mean():.4f} (largest run difference "
-        f"{np.abs(own - stored).max():.2e})"
+        f"{path.name}: {stored.size} runs on the {run.get('engine', '?')} engine, pi_SBPC "
+        f"{sbpc:.4f}, pi_LM of its own prior {stored.mean():.4f}"
     ]
     rows, first = {}, None
     for name, checkpoint in checkpoints.items():
@@ -93,17 +84,16 @@ def score(
         if first is None:
             first = costs
         else:
-            row["minus_first"] = p = paired(costs, first)
+            row["minus_first"] = p = difference(costs, first)
             line += (
-                f", minus {next(iter(checkpoints))} {p['mean']:+.4f} ± {p['half_width']:.4f}"
-                f" (lower in {p['lower']} of {costs.size})"
+                f", minus {next(iter(checkpoints))} {p['mean_difference']:+.4f} ± "
+                f"{p['ci95']:.4f} (lower in {p['new_lower']} of {p['runs']})"
             )
         rows[name] = {**row, "costs": costs.tolist()}
         lines.append(line)
     result = {
         "pi_SBPC": sbpc,
         "stored_pi_LM": float(stored.mean()),
-        "redrawn_pi_LM": float(own.mean()),
         "checkpoints": rows,
     }
     return result, lines

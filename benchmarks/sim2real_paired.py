@@ -69,6 +69,19 @@ def values(run: dict[str, Any], measure: str) -> dict[str, Any]:
         raise ValueError(f"a run's closed loop has no {measure}") from None
 
 
+def difference(new: np.ndarray, old: np.ndarray) -> dict[str, Any]:
+    """NEW - OLD run for run: its mean, its 95% half-width (normal, sample std), and in how
+    many runs NEW is lower."""
+    diff = np.asarray(new, float).ravel() - np.asarray(old, float).ravel()
+    half = 1.96 * diff.std(ddof=1) / np.sqrt(diff.size) if diff.size > 1 else float("nan")
+    return {
+        "mean_difference": float(diff.mean()),
+        "ci95": float(half),
+        "new_lower": int((diff < 0).sum()),
+        "runs": int(diff.size),
+    }
+
+
 def paired(
     new: dict[str, Any], old: dict[str, Any], measure: str = "final"
 ) -> list[dict[str, Any]]:
@@ -92,18 +105,8 @@ def paired(
         a, b = (np.asarray(v[policy], float).ravel() for v in (ours, others))
         if a.shape != b.shape:
             raise ValueError(f"{policy}: {a.size} runs against {b.size}")
-        diff = a - b
-        half = 1.96 * diff.std(ddof=1) / np.sqrt(diff.size) if diff.size > 1 else float("nan")
         rows.append(
-            {
-                "policy": policy,
-                "new": float(a.mean()),
-                "old": float(b.mean()),
-                "mean_difference": float(diff.mean()),
-                "ci95": float(half),
-                "new_lower": int((diff < 0).sum()),
-                "runs": int(diff.size),
-            }
+            {"policy": policy, "new": float(a.mean()), "old": float(b.mean()), **difference(a, b)}
         )
     return rows
 

@@ -443,15 +443,15 @@ def test_prior_on_runs_costs_other_priors_on_a_results_own_runs(checkpoint, tmp_
     stored = np.asarray(raw["final_all"]["pi_LM"])
     # Redrawn on the same engine, the result's own prior costs what the result stored...
     np.testing.assert_allclose(own["costs"], stored, rtol=1e-6)
-    assert scored["redrawn_pi_LM"] == pytest.approx(stored.mean())
+    assert scored["stored_pi_LM"] == pytest.approx(stored.mean())
     # ...and another prior costs what its own evaluation of the same runs gives.
     np.testing.assert_allclose(second["costs"], other_raw["final_all"]["pi_LM"], rtol=1e-6)
     assert second["costs"] != own["costs"]
     sbpc = np.mean(raw["final_all"]["pi_SBPC"])
     assert second["ratio"] == pytest.approx(np.mean(second["costs"]) / sbpc)
     d = np.subtract(second["costs"], own["costs"])
-    assert second["minus_first"]["mean"] == pytest.approx(d.mean())
-    assert second["minus_first"]["lower"] == int((d < 0).sum())
+    assert second["minus_first"]["mean_difference"] == pytest.approx(d.mean())
+    assert second["minus_first"]["new_lower"] == int((d < 0).sum())
     # Bad input: one line, exit 2, and an existing --json is kept.
     before = out.read_text()
     done = run_benchmark("prior_on_runs.py", *args, "--json", str(out))
