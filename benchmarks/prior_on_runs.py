@@ -32,6 +32,7 @@ import numpy as np
 from common import host_metadata
 from sim2real_paired import difference, load_run
 
+from sbnc.backends import BACKEND_NAMES
 from sbnc.io.files import write_json
 
 
@@ -43,26 +44,29 @@ def result_config(run: dict[str, Any], checkpoint: str, backend: str) -> Any:
     stored = dict(run["config"])
     known = {f.name for f in dataclasses.fields(Sim2RealConfig)}
     values = {k: v for k, v in stored.items() if k in known}
-    values["randomization"] = CraneRandomization(
-        **{k: tuple(v) if isinstance(v, list) else v for k, v in stored["randomization"].items()}
-    )
+    values["randomization"] = CraneRandomization(**stored["randomization"])
     return Sim2RealConfig(**{**values, "checkpoint": checkpoint, "backend": backend})
 
 
-def prior_costs(run: dict[str, Any], checkpoint: str, backend_name: str) -> np.ndarray:
-    """Per run, pi_LM's final cost for ``checkpoint`` on the result's runs."""
+def prior_costs(
+    run: dict[str, Any], checkpoints: dict[str, str], backend_name: str
+) -> dict[str, np.ndarray]:
+    """Per checkpoint, pi_LM's final cost in each of the result's runs, drawn once."""
     from learning import load_prior, warm_start
     from sbnc.backends import get_backend
     from sbnc.backends.rollout import open_loop_cost
     from sbnc.tasks import get_task
     from sim2real.evaluate import draw_runs
 
-    config = result_config(run, checkpoint, backend_name)
+    config = result_config(run, next(iter(checkpoints.values())), backend_name)
     task = get_task(config.task_name())
     backend = get_backend(backend_name)
     runs = draw_runs(config, task)
-    plans = warm_start(load_prior(checkpoint, task), task, runs.observed, runs.params)
-    return np.asarray(open_loop_cost(task, runs.s0, plans, backend, runs.params))
+    costs = {}
+    for name, checkpoint in checkpoints.items():
+        plans = warm_start(load_prior(checkpoint, task), task, runs.observed, runs.params)
+        costs[name] = np.asarray(open_loop_cost(task, runs.s0, plans, backend, runs.params))
+    return costs
 
 
 def score(
@@ -77,8 +81,7 @@ def score(
         f"{sbpc:.4f}, pi_LM of its own prior {stored.mean():.4f}"
     ]
     rows, first = {}, None
-    for name, checkpoint in checkpoints.items():
-        costs = prior_costs(run, checkpoint, backend)
+    for name, costs in prior_costs(run, checkpoints, backend).items():
         row = {"pi_LM": float(costs.mean()), "ratio": float(costs.mean()) / sbpc}
         line = f"  {name}: pi_LM {row['pi_LM']:.4f} ({row['ratio']:.3f} x pi_SBPC)"
         if first is None:
@@ -112,7 +115,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--result", type=Path, action="append", required=True)
     parser.add_argument("--checkpoint", type=parse_checkpoint, action="append", required=True)
-    parser.add_argument("--backend", default="c", choices=("auto", "mjx", "c", "warp"))
+    parser.add_argument("--backend", default="c", choices=BACKEND_NAMES)
     parser.add_argument("--json", type=Path)
     args = parser.parse_args(argv)
     checkpoints = dict(args.checkpoint)

@@ -40,8 +40,7 @@ def run_config(out: Path) -> SelfPlayConfig:
         values = {k: v for k, v in raw.items() if k in fields}
         for name in ("randomization", "ood_randomization"):
             if name in values:
-                ranges = {k: tuple(v) if isinstance(v, list) else v for k, v in raw[name].items()}
-                values[name] = CraneRandomization(**ranges)
+                values[name] = CraneRandomization(**raw[name])
         values["hidden"] = tuple(values.get("hidden", SelfPlayConfig.hidden))
         return SelfPlayConfig(**values)
     except FileNotFoundError:
