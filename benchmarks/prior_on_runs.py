@@ -15,7 +15,7 @@ it was then; the result keeps only its path) checks that the runs were redrawn a
 result drew them, to the engines' difference if ``--backend`` is not the result's.
 
 Usage:
-    python benchmarks/prior_on_runs.py --result docs/bench/.../sim2real_beyond.json.gz \\
+    python benchmarks/prior_on_runs.py --result docs/bench/.../sim2real_*.json.gz \\
         --checkpoint shipped=checkpoints/crane_prior_conditioned.pt \\
         --checkpoint new=runs/new.pt [--backend c] [--json out.json]
 """
@@ -113,10 +113,32 @@ def parse_checkpoint(text: str) -> tuple[str, str]:
 def main(argv: list[str] | None = None) -> int:
     """Score the checkpoints on every result; returns the exit status."""
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--result", type=Path, action="append", required=True)
-    parser.add_argument("--checkpoint", type=parse_checkpoint, action="append", required=True)
-    parser.add_argument("--backend", default="c", choices=BACKEND_NAMES)
-    parser.add_argument("--json", type=Path)
+    parser.add_argument(
+        "--result",
+        type=Path,
+        nargs="+",
+        action="extend",
+        required=True,
+        metavar="FILE",
+        help="sbnc sim2real JSON results (.json or .json.gz); repeatable",
+    )
+    parser.add_argument(
+        "--checkpoint",
+        type=parse_checkpoint,
+        action="append",
+        required=True,
+        metavar="NAME=PATH",
+        help="a prior to score; repeatable, and the first is the one the others are paired with",
+    )
+    parser.add_argument(
+        "--backend",
+        default="c",
+        choices=BACKEND_NAMES,
+        help="engine that re-simulates each plan (default: c)",
+    )
+    parser.add_argument(
+        "--json", type=Path, metavar="FILE", help="write every cost here (new file)"
+    )
     args = parser.parse_args(argv)
     checkpoints = dict(args.checkpoint)
     if len(checkpoints) != len(args.checkpoint):

@@ -434,11 +434,24 @@ def test_prior_on_runs_costs_other_priors_on_a_results_own_runs(checkpoint, tmp_
     )
     out = tmp_path / "scored.json"
     args = ["--result", str(result), "--checkpoint", f"own={checkpoint}"]
+    # Several results may follow one --result; a copy of the result scores as the result.
+    copy = tmp_path / "copy.json"
+    copy.write_text(result.read_text())
     done = run_benchmark(
-        "prior_on_runs.py", *args, "--checkpoint", f"other={other_path}", "--json", str(out)
+        "prior_on_runs.py",
+        *args[:2],
+        str(copy),
+        *args[2:],
+        "--checkpoint",
+        f"other={other_path}",
+        "--json",
+        str(out),
     )
     assert done.returncode == 0, done.stderr
-    scored = json.loads(out.read_text())["results"][str(result)]
+    everything = json.loads(out.read_text())["results"]
+    assert list(everything) == [str(result), str(copy)]
+    assert everything[str(copy)] == everything[str(result)]
+    scored = everything[str(result)]
     own, second = scored["checkpoints"]["own"], scored["checkpoints"]["other"]
     stored = np.asarray(raw["final_all"]["pi_LM"])
     # Redrawn on the same engine, the result's own prior costs what the result stored...
