@@ -237,7 +237,7 @@ def test_the_shipped_conditioned_prior_plans_for_the_model_it_is_given():
     config = with_training(SELFPLAY.config(selfplay), training_overrides(refit))
     assert checkpoint["config"] == refit_provenance(config, refit.run, refit.seed)
     # The refit read every dataset the README's run writes.
-    assert checkpoint["iteration"] == selfplay.iterations == 6
+    assert checkpoint["iteration"] == selfplay.iterations == 9
     assert checkpoint["hidden"] == [512, 512, 512]
     s0 = crane.sample_initial_states(jax.random.PRNGKey(3), 8)
     light, heavy = (
