@@ -34,13 +34,12 @@ from common import host_metadata
 from learning import load_prior, warm_start
 from learning.heldout import iterations_to_threshold
 from sbnc.backends import get_backend
-from sbnc.backends.rollout import open_loop_cost
 from sbnc.io.files import write_json
 from sbnc.planners import Planner, make_planner
 from sbnc.tasks import get_task
 from sbnc.tasks.crane import PUBLISHED_RANDOMIZATION
 from sbnc_cli import argtypes
-from sim2real.evaluate import Sim2RealConfig, draw_runs, plan_runs
+from sim2real.evaluate import Sim2RealConfig, draw_runs, plan_runs, prior_plans
 
 SEARCH_FIELDS = ("from_depth", "urgency")
 """Variant fields of the tuned search's selection rule; any other field is the planner's."""
@@ -147,8 +146,7 @@ def main() -> None:
         backend,
     )
     target = reference[:, -1]
-    x_lm = warm_start(prior, task, runs.observed, runs.params)
-    lm = np.asarray(open_loop_cost(task, runs.s0, x_lm, backend, runs.params))
+    x_lm, lm = prior_plans(prior, task, runs, backend)
     print(
         f"pi_SBPC {reference_final.mean():.4f}, pi_LM {lm.mean():.4f} "
         f"({lm.mean() / reference_final.mean():.3f} x), {time.perf_counter() - start:.0f} s",

@@ -52,11 +52,10 @@ def prior_costs(
     run: dict[str, Any], checkpoints: dict[str, str], backend_name: str
 ) -> dict[str, np.ndarray]:
     """Per checkpoint, pi_LM's final cost in each of the result's runs, drawn once."""
-    from learning import load_prior, warm_start
+    from learning import load_prior
     from sbnc.backends import get_backend
-    from sbnc.backends.rollout import open_loop_cost
     from sbnc.tasks import get_task
-    from sim2real.evaluate import draw_runs
+    from sim2real.evaluate import draw_runs, prior_plans
 
     config = result_config(run, next(iter(checkpoints.values())), backend_name)
     task = get_task(config.task_name())
@@ -64,8 +63,7 @@ def prior_costs(
     runs = draw_runs(config, task)
     costs = {}
     for name, checkpoint in checkpoints.items():
-        plans = warm_start(load_prior(checkpoint, task), task, runs.observed, runs.params)
-        costs[name] = np.asarray(open_loop_cost(task, runs.s0, plans, backend, runs.params))
+        costs[name] = prior_plans(load_prior(checkpoint, task), task, runs, backend)[1]
     return costs
 
 

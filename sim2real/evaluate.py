@@ -201,6 +201,21 @@ def plan_runs(
     return np.asarray(result.cost_history), np.asarray(final)
 
 
+def prior_plans(prior: Any, task: Task, runs: Runs, backend: Any) -> tuple[Any, Any]:
+    """pi_LM on every run: the prior's plans from the observed states, and their costs.
+
+    A conditioned prior reads each run's f_real, the model pi_SBPC plans with; the costs are
+    the plans re-simulated alone from the true states under f_real, as numpy.
+    """
+    import numpy as np
+
+    from learning import warm_start
+    from sbnc.backends.rollout import open_loop_cost
+
+    plans = warm_start(prior, task, runs.observed, runs.params)
+    return plans, np.asarray(open_loop_cost(task, runs.s0, plans, backend, runs.params))
+
+
 def lower_cost_plans(
     task: Task, backend: Any, states: Any, mine: Any, theirs: Any, params: Any
 ) -> Any:
@@ -236,7 +251,6 @@ def evaluate(
 
     from learning import load_prior, warm_start
     from sbnc.backends import get_backend
-    from sbnc.backends.rollout import open_loop_cost
     from sbnc.infra.progress import bar as progress_bar
     from sbnc.mpc import run_mpc
     from sbnc.tasks import get_task
@@ -253,10 +267,7 @@ def evaluate(
     bar = progress_bar(
         total=3 + (3 if config.mpc_steps else 0), desc="sim2real", disable=not progress
     )
-    # A conditioned prior reads each run's f_real, the model pi_SBPC plans with.
-    x_lm = warm_start(prior, task, observed, params)
-    # Costs are always measured from the true state under f_real.
-    lm_cost = np.asarray(open_loop_cost(task, s0, x_lm, backend, params))
+    x_lm, lm_cost = prior_plans(prior, task, runs, backend)
     curves = {"pi_LM": np.repeat(lm_cost[:, None], config.iterations, axis=1)}
     bar.update()
     finals = {"pi_LM": lm_cost}
