@@ -52,11 +52,15 @@ def peak_bytes(task: str, planner: str, backend: str, batch: int) -> int:
 
 # MJX on the point mass: its crane program takes minutes to compile on a CPU.
 @pytest.mark.skipif(not os.path.exists("/proc/self/status"), reason="reads Linux's VmHWM")
-@pytest.mark.parametrize(("backend", "task"), [("c", "crane"), ("mjx", "point_mass")])
-def test_the_estimate_covers_the_measured_growth_of_a_plan(backend, task):
+# MJX's peak moves by some 20 MB between runs of one program (XLA's compile), more than its
+# growth from 16 to 96 states: its large batch is big enough for the growth to stand out.
+@pytest.mark.parametrize(
+    ("backend", "task", "large"), [("c", "crane", 96), ("mjx", "point_mass", 1024)]
+)
+def test_the_estimate_covers_the_measured_growth_of_a_plan(backend, task, large):
     # The growth between two batch sizes cancels the process's fixed cost (the runtime,
     # the compiled program), leaving what the estimate models.
-    planner, small, large = "mppi", 16, 96
+    planner, small = "mppi", 16
     measured = peak_bytes(task, planner, backend, large) - peak_bytes(task, planner, backend, small)
     model = get_task(task)
     p = make_planner(planner, task)
