@@ -10,13 +10,14 @@ from the run's own prior only in its weights' history and the settings named.
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any, NamedTuple
 
 import torch
 
 from learning.config import SelfPlayConfig
+from learning.dataset import Dataset
 from learning.heldout import input_statistics, stream_seed
 from learning.prior import Prior, prior_inputs
 from learning.run_files import aggregated, run_config
@@ -37,7 +38,7 @@ class Refit(NamedTuple):
         prior: the fresh prior, at its best validation epoch.
         fit: its losses (:class:`~learning.train.FitResult`).
         config: the run's configuration with the refit's training settings.
-        datasets: how many of the run's datasets it was fitted on (D^1 ... D^L).
+        datasets: how many datasets it was fitted on (D^1 ... D^L of each run read).
         samples: training samples (the validation split excluded).
     """
 
@@ -78,10 +79,35 @@ def refit_config(run: Path, overrides: Mapping[str, Any] | None = None) -> SelfP
     return with_training(run_config(run), overrides)
 
 
-def refit_provenance(config: SelfPlayConfig, run: str | Path, seed: int) -> dict[str, Any]:
+def refit_provenance(
+    config: SelfPlayConfig, run: str | Path, seed: int, extra: Sequence[str | Path] = ()
+) -> dict[str, Any]:
     """The configuration a refit's checkpoint stores: the refit's ``config``
-    (:attr:`Refit.config`), the run folder it read and its seed."""
-    return {**config.to_dict(), "refit_of": str(run), "refit_seed": seed}
+    (:attr:`Refit.config`), the run folders it read and its seed."""
+    stored = {**config.to_dict(), "refit_of": str(run), "refit_seed": seed}
+    if extra:
+        stored["refit_with"] = [str(r) for r in extra]
+    return stored
+
+
+def extra_datasets(config: SelfPlayConfig, extra: Sequence[str | Path]) -> list[Path]:
+    """The folders of further runs whose datasets a refit of ``config``'s run adds.
+
+    Each must be a self-play run of the same task, conditioned alike (its plans' inputs
+    are the same vectors); its own ranges and planner may differ, which is the point.
+
+    Raises:
+        ValueError: one line, for a folder that is not such a run.
+    """
+    folders = [Path(r) for r in extra]
+    for folder in folders:
+        other = run_config(folder)
+        if (other.task, other.conditioned) != (config.task, config.conditioned):
+            raise ValueError(
+                f"{folder} is a run of {other.task}, conditioned={other.conditioned}; the "
+                f"refit's run is of {config.task}, conditioned={config.conditioned}"
+            )
+    return folders
 
 
 def refit(
@@ -90,6 +116,7 @@ def refit(
     seed: int = 0,
     device: torch.device | str = "cpu",
     desc: str | None = None,
+    extra: Sequence[str | Path] = (),
 ) -> Refit:
     """Fit a fresh prior once on all of the run's datasets.
 
@@ -100,6 +127,9 @@ def refit(
         seed: draws the initial weights and the minibatch order.
         device: torch device to train on.
         desc: progress-bar label; None hides the bar.
+        extra: further run folders whose datasets are added (:func:`extra_datasets`),
+            e.g. a run planned over ranges the first did not cover. The first run alone
+            sets the configuration and the input normalisation.
 
     Raises:
         ValueError: one line, for a folder without a run or its datasets, or bad
@@ -108,7 +138,8 @@ def refit(
     run = Path(run)
     config = refit_config(run, overrides)
     task = get_task(config.task)
-    data, num = aggregated(run, task)
+    parts = [aggregated(folder, task) for folder in (run, *extra_datasets(config, extra))]
+    data, num = Dataset.concatenate([d for d, _ in parts]), sum(n for _, n in parts)
     stats, fixed = input_statistics(config, task)
     prior = Prior.zero(task, config.hidden, seed, stats, device, config.conditioned)
     prior.net.ignore_inputs(fixed)

@@ -39,9 +39,10 @@ class Refit(Command["SelfPlayConfig"]):
     description = (
         "Fit a fresh prior once on all the datasets a self-play run wrote (D^1 ... D^L, "
         "with their validation split), with the run's input normalisation and training "
-        "settings unless overridden here, e.g. a wider network. Writes one checkpoint that "
-        "sim2real --checkpoint and plan --prior read. The run folder is only read, and an "
-        "existing file is never overwritten."
+        "settings unless overridden here, e.g. a wider network; --with-run adds the datasets "
+        "of further runs, e.g. one planned over ranges the first did not cover. Writes one "
+        "checkpoint that sim2real --checkpoint and plan --prior read. The run folders are only "
+        "read, and an existing file is never overwritten."
     )
 
     def add_arguments(self, parser: argparse.ArgumentParser) -> None:
@@ -56,6 +57,16 @@ class Refit(Command["SelfPlayConfig"]):
         )
 
         parser.add_argument("run", type=nonempty_path, help="the self-play run folder to read")
+        parser.add_argument(
+            "--with-run",
+            type=nonempty_path,
+            action="append",
+            default=[],
+            metavar="RUN",
+            help="another self-play run of the same task, conditioned alike, whose datasets "
+            "are added (repeatable); the first run alone sets the settings and the input "
+            "normalisation",
+        )
         parser.add_argument(
             "--out", type=nonempty_path, required=True, help="the checkpoint file to write"
         )
@@ -100,16 +111,18 @@ class Refit(Command["SelfPlayConfig"]):
         return Outputs(files={"--out": args.out})
 
     def check(self, args: argparse.Namespace, config: SelfPlayConfig) -> None:
+        from learning.refit import extra_datasets
         from sbnc_cli.selfplay import check_device
 
-        out, run = Path(args.out), Path(args.run)
+        out = Path(args.out)
         if out.exists():
             raise ValueError(f"--out {out} already exists; choose a new file")
-        if os.path.realpath(out.parent) == os.path.realpath(run / "checkpoints"):
-            raise ValueError(
-                f"--out {out} is inside the run's checkpoints, where a resume would read it; "
-                "write it elsewhere"
-            )
+        for run in extra_datasets(config, [Path(args.run), *args.with_run]):
+            if os.path.realpath(out.parent) == os.path.realpath(run / "checkpoints"):
+                raise ValueError(
+                    f"--out {out} is inside the checkpoints of {run}, where a resume would "
+                    "read it; write it elsewhere"
+                )
         # The datasets are read, and a damaged one refused, when the refit starts, before
         # it trains.
         check_device(args.device)
@@ -122,7 +135,9 @@ class Refit(Command["SelfPlayConfig"]):
         from learning.refit import refit, refit_provenance
 
         overrides = {f: getattr(config, f) for f in _OVERRIDES.values()}
-        result = refit(args.run, overrides, args.seed, args.device, desc="refit")
+        result = refit(
+            args.run, overrides, args.seed, args.device, desc="refit", extra=args.with_run
+        )
         fitted = result.fit
         metrics = {
             "loss/val_before": fitted.initial_val_loss,
@@ -131,7 +146,7 @@ class Refit(Command["SelfPlayConfig"]):
             "train/epochs": float(fitted.epochs),
             "train/samples": float(result.samples),
         }
-        provenance = refit_provenance(config, args.run, args.seed)
+        provenance = refit_provenance(config, args.run, args.seed, args.with_run)
         checkpoint = make_checkpoint(
             result.prior, result.datasets, config=provenance, metrics=metrics
         )

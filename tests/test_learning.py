@@ -627,6 +627,27 @@ def test_refit_fits_a_fresh_prior_of_the_asked_width_on_every_dataset(full_run, 
     assert not tensors_equal(other, stored["model"])
 
 
+def test_refit_adds_the_datasets_of_further_runs(full_run, tmp_path):
+    from sbnc_cli import main
+
+    out, _ = full_run
+    added = tmp_path / "added"
+    shutil.copytree(out, added)
+    one, both = tmp_path / "one.pt", tmp_path / "both.pt"
+    assert main(["refit", str(out), "--hidden", "16", "--out", str(one)]) == 0
+    argv = ["refit", str(out), "--hidden", "16", "--with-run", str(added), "--out", str(both)]
+    assert main(argv) == 0
+    alone, together = read_checkpoint(one), read_checkpoint(both)
+    assert together["metrics"]["train/samples"] == 2 * alone["metrics"]["train/samples"]
+    assert together["iteration"] == 2 * alone["iteration"]
+    assert together["config"]["refit_with"] == [str(added)]
+    assert "refit_with" not in alone["config"]
+    # The same settings and normalisation, other data: other weights.
+    assert together["hidden"] == alone["hidden"] == [16]
+    assert tensors_equal(together["model"]["state_std"], alone["model"]["state_std"])
+    assert not tensors_equal(together["model"], alone["model"])
+
+
 def test_refit_keeps_the_runs_settings_unless_overridden(full_run):
     from learning.refit import refit_config
 
@@ -642,8 +663,11 @@ def test_refit_keeps_the_runs_settings_unless_overridden(full_run):
     ("case", "needle"),
     [
         ("exists", "already exists"),
-        ("in_checkpoints", "inside the run's checkpoints"),
+        ("in_checkpoints", "inside the checkpoints of"),
+        ("in_added_checkpoints", "inside the checkpoints of"),
         ("no_run", "not a self-play run folder"),
+        ("no_added_run", "not a self-play run folder"),
+        ("added_other_task", "is a run of point_mass"),
         ("no_datasets", "holds no datasets"),
         ("damaged_dataset", "not a readable self-play dataset"),
         ("bad_width", "comma-separated positive integers"),
@@ -669,8 +693,21 @@ def test_refit_refuses_bad_input_in_one_line_before_training(
         out.write_bytes(b"keep me")
     elif case == "in_checkpoints":
         argv[-1] = str(run / "checkpoints" / "refit.pt")
+    elif case == "in_added_checkpoints":
+        shutil.copytree(run, tmp_path / "added")
+        argv[-1] = str(tmp_path / "added" / "checkpoints" / "refit.pt")
+        argv += ["--with-run", str(tmp_path / "added")]
     elif case == "no_run":
         argv[1] = str(tmp_path / "nowhere")
+    elif case == "no_added_run":
+        argv += ["--with-run", str(tmp_path / "nowhere")]
+    elif case == "added_other_task":
+        added = tmp_path / "added"
+        shutil.copytree(run, added)
+        summary = json.loads((added / "summary.json").read_text())
+        summary["config"]["task"] = "point_mass"
+        (added / "summary.json").write_text(json.dumps(summary))
+        argv += ["--with-run", str(added)]
     elif case == "no_datasets":
         shutil.rmtree(run / "datasets")
     elif case == "damaged_dataset":
