@@ -228,16 +228,24 @@ def test_the_shipped_conditioned_prior_plans_for_the_model_it_is_given():
     from sbnc_cli.selfplay import COMMAND as SELFPLAY
 
     readme = Path(__file__).resolve().parents[1] / "README.md"
-    selfplay, refit = (
-        build_parser().parse_args(shlex.split(line)[1:])
+    commands = [
+        build_parser().parse_args(shlex.split(line, comments=True)[1:])
         for line in readme.read_text().splitlines()
-        if line.startswith("sbnc ") and "runs/wider8" in line
+        # The shipped prior's commands, not the usage line's placeholders.
+        if line.startswith(("sbnc selfplay ", "sbnc refit ")) and "|" not in line
+    ]
+    (refit,) = (
+        c
+        for c in commands
+        if c.command == "refit" and str(c.out) == "checkpoints/crane_prior_conditioned.pt"
     )
-    assert (selfplay.command, refit.command, refit.run) == ("selfplay", "refit", selfplay.out)
+    runs = {str(c.out): c for c in commands if c.command == "selfplay"}
+    selfplay, added = runs[str(refit.run)], [runs[str(r)] for r in refit.with_run]
     config = with_training(SELFPLAY.config(selfplay), training_overrides(refit))
-    assert checkpoint["config"] == refit_provenance(config, refit.run, refit.seed)
-    # The refit read every dataset the README's run writes.
-    assert checkpoint["iteration"] == selfplay.iterations == 9
+    assert checkpoint["config"] == refit_provenance(config, refit.run, refit.seed, refit.with_run)
+    # The refit read every dataset the README's runs write.
+    assert checkpoint["iteration"] == selfplay.iterations + sum(a.iterations for a in added)
+    assert selfplay.iterations == 9
     assert checkpoint["hidden"] == [512, 512, 512]
     s0 = crane.sample_initial_states(jax.random.PRNGKey(3), 8)
     light, heavy = (
