@@ -12,12 +12,14 @@ pi_SBPC; and against the first checkpoint, the paired mean difference with its 9
 (normal, sample standard deviation) and in how many runs the checkpoint is lower. It also
 prints the result's stored pi_LM: passing the prior the result was made with (the file as
 it was then; the result keeps only its path) checks that the runs were redrawn as the
-result drew them, to the engines' difference if ``--backend`` is not the result's.
+result drew them, to the engines' difference if ``--backend`` is not the result's. With
+``--per-model`` it adds a line per f_real model: each checkpoint's ratio over that model's
+runs and what its randomisation drew, e.g. to find which ranges a miss lies beyond.
 
 Usage:
     python benchmarks/prior_on_runs.py --result docs/bench/.../sim2real_*.json.gz \\
         --checkpoint shipped=checkpoints/crane_prior_conditioned.pt \\
-        --checkpoint new=runs/new.pt [--backend c] [--json out.json]
+        --checkpoint new=runs/new.pt [--backend c] [--per-model] [--json out.json]
 """
 
 from __future__ import annotations
@@ -50,8 +52,11 @@ def result_config(run: dict[str, Any], checkpoint: str, backend: str) -> Any:
 
 def prior_costs(
     run: dict[str, Any], checkpoints: dict[str, str], backend_name: str
-) -> dict[str, np.ndarray]:
-    """Per checkpoint, pi_LM's final cost in each of the result's runs, drawn once."""
+) -> tuple[dict[str, np.ndarray], list[dict[str, Any]]]:
+    """Per checkpoint, pi_LM's final cost in each of the result's runs, drawn once; and
+    per f_real model, in run order, what its randomisation drew (``Task.drawn_values``)."""
+    import jax
+
     from learning import load_prior
     from sbnc.backends import get_backend
     from sbnc.tasks import get_task
@@ -64,13 +69,47 @@ def prior_costs(
     costs = {}
     for name, checkpoint in checkpoints.items():
         costs[name] = prior_plans(load_prior(checkpoint, task), task, runs, backend)[1]
-    return costs
+    # Each model's runs are consecutive, ``config.states`` of them.
+    models = [
+        task.drawn_values(jax.tree.map(lambda a, m=m: a[m * config.states], runs.params))
+        for m in range(config.models)
+    ]
+    return costs, models
+
+
+def per_model(
+    costs: dict[str, np.ndarray], sbpc: np.ndarray, models: list[dict[str, Any]]
+) -> list[dict[str, Any]]:
+    """Per f_real model: its drawn values, pi_SBPC's mean final cost over its runs and each
+    checkpoint's pi_LM over that, so a miss can be placed against the training ranges."""
+    rows = []
+    for m, (values, runs) in enumerate(
+        zip(models, np.array_split(np.arange(sbpc.size), len(models)), strict=True)
+    ):
+        base = float(sbpc[runs].mean())
+        rows.append(
+            {
+                "model": m,
+                "drawn": {k: np.round(v, 4).tolist() for k, v in values.items()},
+                "pi_SBPC": base,
+                "ratio": {name: float(c[runs].mean()) / base for name, c in costs.items()},
+            }
+        )
+    return rows
+
+
+def model_line(row: dict[str, Any]) -> str:
+    """One printed line of :func:`per_model`'s row."""
+    drawn = ", ".join(f"{k} {v}" for k, v in row["drawn"].items())
+    ratios = ", ".join(f"{name} {r:.3f}" for name, r in row["ratio"].items())
+    return f"    model {row['model']}: {ratios} x pi_SBPC ({row['pi_SBPC']:.4f}); {drawn}"
 
 
 def score(
-    path: Path, checkpoints: dict[str, str], backend: str
+    path: Path, checkpoints: dict[str, str], backend: str, models: bool = False
 ) -> tuple[dict[str, Any], list[str]]:
-    """One result's row per checkpoint, and the lines that print it."""
+    """One result's row per checkpoint (and, with ``models``, per f_real model), and the
+    lines that print it."""
     run = load_run(path)
     sbpc = float(np.mean(run["final_all"]["pi_SBPC"]))
     stored = np.asarray(run["final_all"]["pi_LM"])
@@ -79,7 +118,8 @@ def score(
         f"{sbpc:.4f}, pi_LM of its own prior {stored.mean():.4f}"
     ]
     rows, first = {}, None
-    for name, costs in prior_costs(run, checkpoints, backend).items():
+    costs_by_name, drawn = prior_costs(run, checkpoints, backend)
+    for name, costs in costs_by_name.items():
         row = {"pi_LM": float(costs.mean()), "ratio": float(costs.mean()) / sbpc}
         line = f"  {name}: pi_LM {row['pi_LM']:.4f} ({row['ratio']:.3f} x pi_SBPC)"
         if first is None:
@@ -97,6 +137,9 @@ def score(
         "stored_pi_LM": float(stored.mean()),
         "checkpoints": rows,
     }
+    if models:
+        result["models"] = per_model(costs_by_name, np.asarray(run["final_all"]["pi_SBPC"]), drawn)
+        lines += [model_line(row) for row in result["models"]]
     return result, lines
 
 
@@ -135,6 +178,12 @@ def main(argv: list[str] | None = None) -> int:
         help="engine that re-simulates each plan (default: c)",
     )
     parser.add_argument(
+        "--per-model",
+        action="store_true",
+        help="also print and store each f_real model's ratios and what its randomisation "
+        "drew (the crane's multipliers and offsets), to place a miss against the ranges",
+    )
+    parser.add_argument(
         "--json", type=Path, metavar="FILE", help="write every cost here (new file)"
     )
     args = parser.parse_args(argv)
@@ -149,7 +198,7 @@ def main(argv: list[str] | None = None) -> int:
     results = {}
     for path in args.result:
         try:
-            results[str(path)], lines = score(path, checkpoints, args.backend)
+            results[str(path)], lines = score(path, checkpoints, args.backend, args.per_model)
         except ValueError as error:
             print(f"prior_on_runs: {error}", file=sys.stderr)
             return 2

@@ -12,7 +12,7 @@ import pytest
 
 from sbnc.infra.diagnostics import mjx
 from sbnc.tasks import get_task
-from sbnc.tasks.base import MODELS_DIR, SimState, Trajectory
+from sbnc.tasks.base import MODELS_DIR, SimState, Task, Trajectory
 from sbnc.tasks.crane import WIDE_RANDOMIZATION, Crane, CraneRandomization
 
 
@@ -573,3 +573,38 @@ def test_state_noise_std_comes_from_the_ranges(task: Crane) -> None:
         noisy = jax.vmap(lambda k, r=ranges: task.state_noise(k, state, r))(keys)
         dv = np.asarray(noisy.qvel - state.qvel)
         assert np.std(dv) == pytest.approx(std, rel=0.1, abs=1e-9)
+
+
+def test_drawn_values_read_back_what_randomize_params_drew(task: Crane) -> None:
+    point = CraneRandomization(
+        damping=(2.5, 2.5),
+        payload_mass=(3.0, 3.0),
+        kp_offset=(-4.0, -4.0),
+        kv=(0.5, 0.5),
+        cable_damping=(0.75, 0.75),
+        hoist_force=(0.4, 0.4),
+    )
+    values = task.drawn_values(task.randomize_params(jax.random.PRNGKey(2), point))
+    assert set(values) == {
+        "damping",
+        "payload_mass",
+        "kp_offset",
+        "kv",
+        "cable_damping",
+        "hoist_force",
+    }
+    for name, value in values.items():
+        np.testing.assert_allclose(
+            value, np.full(np.shape(value), getattr(point, name)[0]), rtol=1e-5, atol=1e-5
+        )
+    assert np.shape(values["kp_offset"]) == np.shape(values["kv"]) == (task.nu,)
+    # Random draws fall in their ranges, per actuator where the draw is per actuator.
+    keys = jax.random.split(jax.random.PRNGKey(3), 16)
+    for key in keys:
+        drawn = task.drawn_values(task.randomize_params(key, WIDE_RANDOMIZATION))
+        for name, value in drawn.items():
+            low, high = getattr(WIDE_RANDOMIZATION, name)
+            assert np.all((value >= low - 1e-4) & (value <= high + 1e-4)), (name, value)
+    nominal = task.drawn_values(task.nominal_params())
+    assert nominal["payload_mass"] == nominal["hoist_force"] == nominal["damping"] == 1.0
+    assert Task.drawn_values(task, task.nominal_params()) == {}

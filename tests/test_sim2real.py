@@ -444,6 +444,7 @@ def test_prior_on_runs_costs_other_priors_on_a_results_own_runs(checkpoint, tmp_
         *args[2:],
         "--checkpoint",
         f"other={other_path}",
+        "--per-model",
         "--json",
         str(out),
     )
@@ -465,6 +466,17 @@ def test_prior_on_runs_costs_other_priors_on_a_results_own_runs(checkpoint, tmp_
     d = np.subtract(second["costs"], own["costs"])
     assert second["minus_first"]["mean_difference"] == pytest.approx(d.mean())
     assert second["minus_first"]["new_lower"] == int((d < 0).sum())
+    # Per f_real model: its runs are consecutive; the pendulum's randomisation draws nothing.
+    sbpc_runs = np.asarray(raw["final_all"]["pi_SBPC"]).reshape(2, -1)
+    models = scored["models"]
+    assert [row["model"] for row in models] == [0, 1]
+    for row, base, costs in zip(
+        models, sbpc_runs, np.reshape(second["costs"], (2, -1)), strict=True
+    ):
+        assert row["pi_SBPC"] == pytest.approx(base.mean())
+        assert row["ratio"]["other"] == pytest.approx(costs.mean() / base.mean())
+        assert row["drawn"] == {}
+    assert "    model 1: own " in done.stdout
     # Bad input: one line, exit 2, and an existing --json is kept.
     before = out.read_text()
     done = run_benchmark("prior_on_runs.py", *args, "--json", str(out))

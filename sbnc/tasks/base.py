@@ -304,6 +304,19 @@ class Task(metaclass=_FrozenAfterInit):
         del key, ranges
         return self.nominal_params()
 
+    def drawn_values(self, params: ModelParams) -> dict[str, np.ndarray]:
+        """What :meth:`randomize_params` drew, read back from one parameter set.
+
+        Keyed by the fields of the task's ranges, in their units (the crane's multipliers
+        and offsets), so a model can be placed against the ranges it was or was not drawn
+        from. Empty for a task whose randomisation is fixed.
+
+        Args:
+            params: arrays shaped as ``nominal_params()``'s.
+        """
+        del params
+        return {}
+
     def state_noise(self, key: Array, state: SimState, ranges: Any = None) -> SimState:
         """Perturb a state estimate; the default adds no noise.
 

@@ -383,6 +383,25 @@ class Crane(Task):
             .multiply(_uniform(k_force, r.hoist_force)),
         }
 
+    def drawn_values(self, params: ModelParams) -> dict[str, np.ndarray]:
+        """The draws of :meth:`randomize_params` behind ``params``, by range field.
+
+        ``damping``, ``payload_mass``, ``kv`` (per actuator) and ``hoist_force`` are
+        multipliers of the nominal model's values, ``kp_offset`` (per actuator) and
+        ``cable_damping`` are added to them, as :class:`CraneRandomization` draws them.
+        """
+        p = {k: np.asarray(v, np.float64) for k, v in params.items()}
+        n = {k: np.asarray(v, np.float64) for k, v in self.nominal_params().items()}
+        b, hoist, cable = self._payload_body, self._hoist, self._cable
+        return {
+            "damping": p["dof_damping"][0] / n["dof_damping"][0],
+            "payload_mass": p["body_mass"][b] / n["body_mass"][b],
+            "kp_offset": p["actuator_gainprm"][:, 0] - n["actuator_gainprm"][:, 0],
+            "kv": p["actuator_biasprm"][:, 2] / n["actuator_biasprm"][:, 2],
+            "cable_damping": p["tendon_damping"][cable] - n["tendon_damping"][cable],
+            "hoist_force": p["actuator_forcerange"][hoist, 0] / n["actuator_forcerange"][hoist, 0],
+        }
+
 
 class EulerCrane(Crane):
     """The crane integrated by Euler, for checks of one engine against another.
