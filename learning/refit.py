@@ -10,6 +10,7 @@ from the run's own prior only in its weights' history and the settings named.
 from __future__ import annotations
 
 import dataclasses
+import os
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -90,17 +91,24 @@ def refit_provenance(
     return stored
 
 
-def extra_datasets(config: SelfPlayConfig, extra: Sequence[str | Path]) -> list[Path]:
-    """The folders of further runs whose datasets a refit of ``config``'s run adds.
+def extra_datasets(
+    config: SelfPlayConfig, run: str | Path, extra: Sequence[str | Path]
+) -> list[Path]:
+    """The folders of further runs whose datasets a refit of ``config``'s ``run`` adds.
 
     Each must be a self-play run of the same task, conditioned alike (its plans' inputs
-    are the same vectors); its own ranges and planner may differ, which is the point.
+    are the same vectors), and read once; its own ranges and planner may differ, which is
+    the point.
 
     Raises:
-        ValueError: one line, for a folder that is not such a run.
+        ValueError: one line, for a folder that is not such a run or is read twice.
     """
     folders = [Path(r) for r in extra]
+    seen = {os.path.realpath(run)}
     for folder in folders:
+        if os.path.realpath(folder) in seen:
+            raise ValueError(f"{folder} is read twice; name each run once")
+        seen.add(os.path.realpath(folder))
         other = run_config(folder)
         if (other.task, other.conditioned) != (config.task, config.conditioned):
             raise ValueError(
@@ -138,7 +146,7 @@ def refit(
     run = Path(run)
     config = refit_config(run, overrides)
     task = get_task(config.task)
-    parts = [aggregated(folder, task) for folder in (run, *extra_datasets(config, extra))]
+    parts = [aggregated(folder, task) for folder in (run, *extra_datasets(config, run, extra))]
     data, num = Dataset.concatenate([d for d, _ in parts]), sum(n for _, n in parts)
     stats, fixed = input_statistics(config, task)
     prior = Prior.zero(task, config.hidden, seed, stats, device, config.conditioned)

@@ -117,7 +117,8 @@ class Refit(Command["SelfPlayConfig"]):
         out = Path(args.out)
         if out.exists():
             raise ValueError(f"--out {out} already exists; choose a new file")
-        for run in extra_datasets(config, [Path(args.run), *args.with_run]):
+        first = Path(args.run)
+        for run in (first, *extra_datasets(config, first, args.with_run)):
             if os.path.realpath(out.parent) == os.path.realpath(run / "checkpoints"):
                 raise ValueError(
                     f"--out {out} is inside the checkpoints of {run}, where a resume would "

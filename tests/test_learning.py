@@ -668,6 +668,7 @@ def test_refit_keeps_the_runs_settings_unless_overridden(full_run):
         ("no_run", "not a self-play run folder"),
         ("no_added_run", "not a self-play run folder"),
         ("added_other_task", "is a run of point_mass"),
+        ("added_twice", "is read twice"),
         ("no_datasets", "holds no datasets"),
         ("damaged_dataset", "not a readable self-play dataset"),
         ("bad_width", "comma-separated positive integers"),
@@ -701,6 +702,8 @@ def test_refit_refuses_bad_input_in_one_line_before_training(
         argv[1] = str(tmp_path / "nowhere")
     elif case == "no_added_run":
         argv += ["--with-run", str(tmp_path / "nowhere")]
+    elif case == "added_twice":
+        argv += ["--with-run", str(run)]
     elif case == "added_other_task":
         added = tmp_path / "added"
         shutil.copytree(run, added)
