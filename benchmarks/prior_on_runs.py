@@ -82,20 +82,18 @@ def per_model(
 ) -> list[dict[str, Any]]:
     """Per f_real model: its drawn values, pi_SBPC's mean final cost over its runs and each
     checkpoint's pi_LM over that, so a miss can be placed against the training ranges."""
-    rows = []
-    for m, (values, runs) in enumerate(
-        zip(models, np.array_split(np.arange(sbpc.size), len(models)), strict=True)
-    ):
-        base = float(sbpc[runs].mean())
-        rows.append(
-            {
-                "model": m,
-                "drawn": {k: np.round(v, 4).tolist() for k, v in values.items()},
-                "pi_SBPC": base,
-                "ratio": {name: float(c[runs].mean()) / base for name, c in costs.items()},
-            }
-        )
-    return rows
+    # Each model's runs are consecutive and equally many: one row of the reshape each.
+    base = sbpc.reshape(len(models), -1).mean(axis=1)
+    lm = {name: c.reshape(len(models), -1).mean(axis=1) for name, c in costs.items()}
+    return [
+        {
+            "model": m,
+            "drawn": {k: np.round(v, 4).tolist() for k, v in values.items()},
+            "pi_SBPC": float(base[m]),
+            "ratio": {name: float(mean[m] / base[m]) for name, mean in lm.items()},
+        }
+        for m, values in enumerate(models)
+    ]
 
 
 def model_line(row: dict[str, Any]) -> str:
