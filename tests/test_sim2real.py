@@ -418,6 +418,37 @@ def test_paired_differences_of_two_runs_on_the_same_cells(tmp_path):
     assert done.returncode == 2 and "a run has no closed loop" in done.stderr
 
 
+def test_hybrid_iterations_binned_by_the_priors_gap(tmp_path):
+    # Four runs, pi_SBPC's final 1.0 each; the prior starts at 0.99, 1.01, 1.03 and 1.2.
+    sbpc = [[1.0, 1.0], [1.0, 1.0]]
+    lm = [[0.99, 1.01], [1.03, 1.2]]
+    hybrid = [
+        [0.99, 0.98, 0.97, 0.96],  # reached at iteration 1
+        [1.01, 1.0, 0.99, 0.99],  # at 2
+        [1.03, 1.02, 1.01, 1.0],  # at 4
+        [1.2, 1.1, 1.05, 1.02],  # never: T + 1 = 5
+    ]
+    run = {
+        "config": {"seed": 0},
+        "final_all": {"pi_LM": lm, "pi_SBPC": sbpc, "pi_SBPC+LM": sbpc},
+        "curves_all": {"pi_SBPC+LM": hybrid},
+    }
+    (tmp_path / "run.json").write_text(json.dumps(run))
+    out = tmp_path / "bins.json"
+    args = [str(tmp_path / "run.json"), "--edges", "1,1.02", "--within", "2", "--json", str(out)]
+    done = run_benchmark("hybrid_by_prior_gap.py", *args)
+    assert done.returncode == 0, done.stderr
+    result = json.loads(out.read_text())["results"][str(tmp_path / "run.json")]
+    assert result["median_iterations"] == 3.0  # of 1, 2, 4, 5
+    rows = [(b["low"], b["high"], b["runs"], b["median_iterations"]) for b in result["bins"]]
+    assert rows == [(None, 1.0, 1, 1.0), (1.0, 1.02, 1, 2.0), (1.02, None, 2, 4.5)]
+    assert [b["share_within"] for b in result["bins"]] == [1.0, 1.0, 0.0]
+    assert "| [1.02, ) | 2 | 4.5 | 0.00 |" in done.stdout
+    # An existing --json file is kept: one line, exit 2.
+    done = run_benchmark("hybrid_by_prior_gap.py", *args)
+    assert done.returncode == 2 and "already exists" in done.stderr
+
+
 def test_prior_on_runs_costs_other_priors_on_a_results_own_runs(checkpoint, tmp_path):
     raw = evaluate(tiny_config(checkpoint, mpc_steps=0, models=2), progress=False)
     result = tmp_path / "s2r.json"

@@ -1,0 +1,109 @@
+"""pi_SBPC+LM's iterations to pi_SBPC's final cost, by how far the prior's plan starts from it.
+
+Reads finished ``sbnc sim2real`` results. For each run it takes the prior's plan alone over
+pi_SBPC's final cost (pi_LM / pi_SBPC) and the iterations the hybrid needs to reach pi_SBPC's
+final cost, read as ``sbnc sim2real``'s "median run" column reads it (the hybrid's own search
+cost, a run that never reaches it counting as T + 1). The runs are binned by the ratio
+(``--edges``), and each bin prints its runs, their median iterations and the share within
+``--within`` iterations: what a prior would need to get the hybrid there in that many.
+
+Usage:
+    python benchmarks/hybrid_by_prior_gap.py RESULT [RESULT ...] [--edges 0.98,1,1.02,1.05,1.1]
+        [--within 10] [--json bins.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from sim2real_paired import load_run
+
+from learning.heldout import iterations_to_threshold
+from sbnc.io.files import write_json
+from sbnc_cli.argtypes import positive_int
+
+
+def runs_of(run: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
+    """Per run: pi_LM / pi_SBPC, and the hybrid's iterations to pi_SBPC's final cost."""
+    final = {k: np.asarray(v, float).reshape(-1) for k, v in run["final_all"].items()}
+    curves = np.asarray(run["curves_all"]["pi_SBPC+LM"], float)
+    curves = curves.reshape(final["pi_SBPC"].size, -1)
+    ratio = final["pi_LM"] / final["pi_SBPC"]
+    return ratio, iterations_to_threshold(curves, final["pi_SBPC"])
+
+
+def bins(
+    ratio: np.ndarray, iterations: np.ndarray, edges: list[float], within: int
+) -> list[dict[str, Any]]:
+    """One row per ratio bin [lo, hi) that holds runs (the outer bins are open)."""
+    bounds = [-np.inf, *edges, np.inf]
+    rows = []
+    for lo, hi in itertools.pairwise(bounds):
+        inside = (ratio >= lo) & (ratio < hi)
+        if inside.any():
+            its = iterations[inside]
+            rows.append(
+                {
+                    "low": None if np.isinf(lo) else lo,
+                    "high": None if np.isinf(hi) else hi,
+                    "runs": int(inside.sum()),
+                    "median_iterations": float(np.median(its)),
+                    "share_within": float((its <= within).mean()),
+                }
+            )
+    return rows
+
+
+def edge_list(text: str) -> list[float]:
+    """Increasing comma-separated ratios."""
+    try:
+        edges = [float(v) for v in text.split(",")]
+    except ValueError:
+        edges = []
+    if not edges or any(not np.isfinite(e) for e in edges) or edges != sorted(set(edges)):
+        raise argparse.ArgumentTypeError(f"expected increasing numbers like 1,1.05, got {text!r}")
+    return edges
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("results", nargs="+", type=Path, help="sim2real.json files (or .json.gz)")
+    parser.add_argument("--edges", type=edge_list, default=[0.98, 1.0, 1.02, 1.05, 1.1])
+    parser.add_argument(
+        "--within", type=positive_int, default=10, help="iterations counted as quick"
+    )
+    parser.add_argument("--json", type=Path, help="also write the bins here (new file)")
+    args = parser.parse_args(argv)
+    if args.json is not None and args.json.exists():
+        parser.exit(2, f"hybrid_by_prior_gap.py: {args.json} already exists\n")
+    try:
+        loaded = [load_run(path) for path in args.results]
+    except ValueError as error:
+        parser.exit(2, f"hybrid_by_prior_gap.py: {error}\n")
+    out = {}
+    for path, run in zip(args.results, loaded, strict=True):
+        ratio, iterations = runs_of(run)
+        rows = bins(ratio, iterations, args.edges, args.within)
+        out[str(path)] = {"median_iterations": float(np.median(iterations)), "bins": rows}
+        print(f"{path.name}: {ratio.size} runs, the hybrid's median run {np.median(iterations):g}")
+        print(f"| pi_LM / pi_SBPC | runs | median iterations | within {args.within} |")
+        print("|---|---|---|---|")
+        for row in rows:
+            low = "" if row["low"] is None else f"{row['low']:g}"
+            high = "" if row["high"] is None else f"{row['high']:g}"
+            print(
+                f"| [{low}, {high}) | {row['runs']} | {row['median_iterations']:g} | "
+                f"{row['share_within']:.2f} |"
+            )
+    if args.json is not None:
+        write_json(args.json, {"within": args.within, "results": out})
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
