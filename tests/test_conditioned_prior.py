@@ -245,7 +245,7 @@ def test_the_shipped_conditioned_prior_plans_for_the_model_it_is_given():
     assert checkpoint["config"] == refit_provenance(config, refit.run, refit.seed, refit.with_run)
     # The refit read every dataset the README's runs write.
     assert checkpoint["iteration"] == selfplay.iterations + sum(a.iterations for a in added)
-    assert selfplay.iterations == 9
+    assert selfplay.iterations == 13
     assert checkpoint["hidden"] == [512, 512, 512]
     s0 = crane.sample_initial_states(jax.random.PRNGKey(3), 8)
     light, heavy = (
