@@ -28,8 +28,16 @@ from sbnc.io.files import write_json
 from sbnc_cli.argtypes import positive_int
 
 
-def runs_of(run: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
-    """Per run: pi_LM / pi_SBPC, and the hybrid's iterations to pi_SBPC's final cost."""
+def runs_of(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    """Per run of one result: pi_LM / pi_SBPC, and the hybrid's iterations to pi_SBPC's final.
+
+    Raises:
+        ValueError: naming the file, if it is not a sim2real result with the hybrid's
+            per-run curves.
+    """
+    run = load_run(path)
+    if "pi_SBPC+LM" not in run.get("curves_all", {}):
+        raise ValueError(f"{path}: no per-run curves of pi_SBPC+LM (curves_all)")
     final = {k: np.asarray(v, float).reshape(-1) for k, v in run["final_all"].items()}
     curves = np.asarray(run["curves_all"]["pi_SBPC+LM"], float)
     curves = curves.reshape(final["pi_SBPC"].size, -1)
@@ -81,13 +89,14 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.json is not None and args.json.exists():
         parser.exit(2, f"hybrid_by_prior_gap.py: {args.json} already exists\n")
-    try:
-        loaded = [load_run(path) for path in args.results]
-    except ValueError as error:
-        parser.exit(2, f"hybrid_by_prior_gap.py: {error}\n")
+    runs = {}
+    for path in args.results:
+        try:
+            runs[path] = runs_of(path)
+        except ValueError as error:
+            parser.exit(2, f"hybrid_by_prior_gap.py: {error}\n")
     out = {}
-    for path, run in zip(args.results, loaded, strict=True):
-        ratio, iterations = runs_of(run)
+    for path, (ratio, iterations) in runs.items():
         rows = bins(ratio, iterations, args.edges, args.within)
         out[str(path)] = {"median_iterations": float(np.median(iterations)), "bins": rows}
         print(f"{path.name}: {ratio.size} runs, the hybrid's median run {np.median(iterations):g}")

@@ -444,9 +444,18 @@ def test_hybrid_iterations_binned_by_the_priors_gap(tmp_path):
     assert rows == [(None, 1.0, 1, 1.0), (1.0, 1.02, 1, 2.0), (1.02, None, 2, 4.5)]
     assert [b["share_within"] for b in result["bins"]] == [1.0, 1.0, 0.0]
     assert "| [1.02, ) | 2 | 4.5 | 0.00 |" in done.stdout
-    # An existing --json file is kept: one line, exit 2.
+    # An existing --json file is kept, and a result without the hybrid's curves is refused:
+    # one line, exit 2.
     done = run_benchmark("hybrid_by_prior_gap.py", *args)
     assert done.returncode == 2 and "already exists" in done.stderr
+    del run["curves_all"]
+    (tmp_path / "old.json").write_text(json.dumps(run))
+    done = run_benchmark("hybrid_by_prior_gap.py", str(tmp_path / "old.json"))
+    assert done.returncode == 2
+    assert done.stderr.strip().splitlines() == [
+        f"hybrid_by_prior_gap.py: {tmp_path / 'old.json'}: no per-run curves of pi_SBPC+LM "
+        "(curves_all)"
+    ]
 
 
 def test_prior_on_runs_costs_other_priors_on_a_results_own_runs(checkpoint, tmp_path):
