@@ -1,11 +1,12 @@
 """pi_SBPC+LM's iterations to pi_SBPC's final cost, by how far the prior's plan starts from it.
 
 Reads finished ``sbnc sim2real`` results. For each run it takes the prior's plan alone over
-pi_SBPC's final cost (pi_LM / pi_SBPC) and the iterations the hybrid needs to reach pi_SBPC's
-final cost, read as ``sbnc sim2real``'s "median run" column reads it (the hybrid's own search
-cost, a run that never reaches it counting as T + 1). The runs are binned by the ratio
-(``--edges``), and each bin prints its runs, their median iterations and the share within
-``--within`` iterations: what a prior would need to get the hybrid there in that many.
+pi_SBPC's final cost, both re-simulated (pi_LM / pi_SBPC), and the iterations the hybrid needs
+to reach pi_SBPC's final cost, read as ``sbnc sim2real``'s "median run" column reads it: the
+hybrid's search cost against pi_SBPC's last search cost, a run that never reaches it counting
+as T + 1. The runs are binned by the ratio (``--edges``), and each bin prints its runs, their
+median iterations and the share within ``--within`` iterations: what a prior would need to get
+the hybrid there in that many.
 
 Usage:
     python benchmarks/hybrid_by_prior_gap.py RESULT [RESULT ...] [--edges 0.98,1,1.02,1.05,1.1]
@@ -36,13 +37,13 @@ def runs_of(path: Path) -> tuple[np.ndarray, np.ndarray]:
             per-run curves.
     """
     run = load_run(path)
-    if "pi_SBPC+LM" not in run.get("curves_all", {}):
-        raise ValueError(f"{path}: no per-run curves of pi_SBPC+LM (curves_all)")
+    if not {"pi_SBPC", "pi_SBPC+LM"} <= run.get("curves_all", {}).keys():
+        raise ValueError(f"{path}: no per-run curves of pi_SBPC and pi_SBPC+LM (curves_all)")
     final = {k: np.asarray(v, float).reshape(-1) for k, v in run["final_all"].items()}
-    curves = np.asarray(run["curves_all"]["pi_SBPC+LM"], float)
-    curves = curves.reshape(final["pi_SBPC"].size, -1)
+    runs = final["pi_SBPC"].size
+    curves = {k: np.asarray(run["curves_all"][k], float).reshape(runs, -1) for k in final}
     ratio = final["pi_LM"] / final["pi_SBPC"]
-    return ratio, iterations_to_threshold(curves, final["pi_SBPC"])
+    return ratio, iterations_to_threshold(curves["pi_SBPC+LM"], curves["pi_SBPC"][:, -1])
 
 
 def bins(

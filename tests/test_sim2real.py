@@ -419,19 +419,27 @@ def test_paired_differences_of_two_runs_on_the_same_cells(tmp_path):
 
 
 def test_hybrid_iterations_binned_by_the_priors_gap(tmp_path):
-    # Four runs, pi_SBPC's final 1.0 each; the prior starts at 0.99, 1.01, 1.03 and 1.2.
+    # Four runs, pi_SBPC's final 1.0 each re-simulated; the prior starts at 0.99, 1.01, 1.03
+    # and 1.2. The second run's pi_SBPC search ends at 0.995, which is what its hybrid must
+    # reach, as sbnc sim2real reads it.
     sbpc = [[1.0, 1.0], [1.0, 1.0]]
+    sbpc_curves = [
+        [2.0, 1.5, 1.2, 1.0],
+        [2.0, 1.5, 1.2, 0.995],
+        [2.0, 1.5, 1.2, 1.0],
+        [2.0, 1.5, 1.2, 1.0],
+    ]
     lm = [[0.99, 1.01], [1.03, 1.2]]
     hybrid = [
         [0.99, 0.98, 0.97, 0.96],  # reached at iteration 1
-        [1.01, 1.0, 0.99, 0.99],  # at 2
+        [1.01, 1.0, 0.99, 0.99],  # at 3
         [1.03, 1.02, 1.01, 1.0],  # at 4
         [1.2, 1.1, 1.05, 1.02],  # never: T + 1 = 5
     ]
     run = {
         "config": {"seed": 0},
         "final_all": {"pi_LM": lm, "pi_SBPC": sbpc, "pi_SBPC+LM": sbpc},
-        "curves_all": {"pi_SBPC+LM": hybrid},
+        "curves_all": {"pi_LM": hybrid, "pi_SBPC": sbpc_curves, "pi_SBPC+LM": hybrid},
     }
     (tmp_path / "run.json").write_text(json.dumps(run))
     out = tmp_path / "bins.json"
@@ -439,10 +447,10 @@ def test_hybrid_iterations_binned_by_the_priors_gap(tmp_path):
     done = run_benchmark("hybrid_by_prior_gap.py", *args)
     assert done.returncode == 0, done.stderr
     result = json.loads(out.read_text())["results"][str(tmp_path / "run.json")]
-    assert result["median_iterations"] == 3.0  # of 1, 2, 4, 5
+    assert result["median_iterations"] == 3.5  # of 1, 3, 4, 5
     rows = [(b["low"], b["high"], b["runs"], b["median_iterations"]) for b in result["bins"]]
-    assert rows == [(None, 1.0, 1, 1.0), (1.0, 1.02, 1, 2.0), (1.02, None, 2, 4.5)]
-    assert [b["share_within"] for b in result["bins"]] == [1.0, 1.0, 0.0]
+    assert rows == [(None, 1.0, 1, 1.0), (1.0, 1.02, 1, 3.0), (1.02, None, 2, 4.5)]
+    assert [b["share_within"] for b in result["bins"]] == [1.0, 0.0, 0.0]
     assert "| [1.02, ) | 2 | 4.5 | 0.00 |" in done.stdout
     # An existing --json file is kept, and a result without the hybrid's curves is refused:
     # one line, exit 2.
@@ -453,8 +461,8 @@ def test_hybrid_iterations_binned_by_the_priors_gap(tmp_path):
     done = run_benchmark("hybrid_by_prior_gap.py", str(tmp_path / "old.json"))
     assert done.returncode == 2
     assert done.stderr.strip().splitlines() == [
-        f"hybrid_by_prior_gap.py: {tmp_path / 'old.json'}: no per-run curves of pi_SBPC+LM "
-        "(curves_all)"
+        f"hybrid_by_prior_gap.py: {tmp_path / 'old.json'}: no per-run curves of pi_SBPC and "
+        "pi_SBPC+LM (curves_all)"
     ]
 
 
