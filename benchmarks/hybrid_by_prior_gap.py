@@ -24,9 +24,9 @@ from typing import Any
 import numpy as np
 from sim2real_paired import load_run
 
-from learning.heldout import iterations_to_threshold
 from sbnc.io.files import write_json
 from sbnc_cli.argtypes import positive_int
+from sim2real.evaluate import iterations_to_sbpc_final
 
 
 def runs_of(path: Path) -> tuple[np.ndarray, np.ndarray]:
@@ -40,10 +40,8 @@ def runs_of(path: Path) -> tuple[np.ndarray, np.ndarray]:
     if not {"pi_SBPC", "pi_SBPC+LM"} <= run.get("curves_all", {}).keys():
         raise ValueError(f"{path}: no per-run curves of pi_SBPC and pi_SBPC+LM (curves_all)")
     final = {k: np.asarray(v, float).reshape(-1) for k, v in run["final_all"].items()}
-    runs = final["pi_SBPC"].size
-    curves = {k: np.asarray(run["curves_all"][k], float).reshape(runs, -1) for k in final}
     ratio = final["pi_LM"] / final["pi_SBPC"]
-    return ratio, iterations_to_threshold(curves["pi_SBPC+LM"], curves["pi_SBPC"][:, -1])
+    return ratio, iterations_to_sbpc_final(run["curves_all"], "pi_SBPC+LM")
 
 
 def bins(

@@ -338,6 +338,22 @@ def evaluate(
     return raw
 
 
+def iterations_to_sbpc_final(curves: dict[str, Any], name: str) -> Any:
+    """Per run, the 1-based iteration at which policy ``name``'s search cost first reaches
+    that run's pi_SBPC final search cost (T + 1 where it never does).
+
+    Args:
+        curves: per policy, the (runs, T) best search cost after each iteration
+            (``curves_all``).
+        name: the policy read, e.g. ``"pi_SBPC+LM"``.
+    """
+    import numpy as np
+
+    from learning.heldout import iterations_to_threshold
+
+    return iterations_to_threshold(np.asarray(curves[name]), np.asarray(curves["pi_SBPC"])[:, -1])
+
+
 def summarise(raw: dict[str, Any]) -> list[dict[str, Any]]:
     """One row per policy: final cost (mean, 95% interval), iterations, closed loop.
 
@@ -351,14 +367,13 @@ def summarise(raw: dict[str, Any]) -> list[dict[str, Any]]:
 
     curves = {k: np.asarray(v) for k, v in raw["curves_all"].items()}
     target = curves["pi_SBPC"].mean(axis=0)[-1:]
-    per_run = curves["pi_SBPC"][:, -1]
     rows = []
     for name in POLICIES:
         final = np.asarray(raw["final_all"][name])
         half = 1.96 * final.std() / np.sqrt(final.size)
         never = curves[name].shape[1] + 1
         mean_curve = int(iterations_to_threshold(curves[name].mean(axis=0)[None], target)[0])
-        median = float(np.median(iterations_to_threshold(curves[name], per_run)))
+        median = float(np.median(iterations_to_sbpc_final(curves, name)))
         row: dict[str, Any] = {
             "policy": name,
             "final_cost": float(final.mean()),
