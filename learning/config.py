@@ -134,12 +134,13 @@ class SelfPlayConfig:
 
 
 # Two CPU cores, well under 10 minutes end to end on the crane: few samples and states.
-# Planned under randomised f_sim, with 30 iterations per state and a 128 x 128 MLP trained
-# with a long patience, its prior brings pi_SBPC+LM below pi_SBPC in the quick sim-to-real
-# evaluation, reaching pi_SBPC's final cost in half the iterations.
+# Planned under randomised f_sim, with as many iterations per state as the quick evaluation
+# plans (40) and a 128 x 128 MLP trained with a long patience, its prior brings pi_SBPC+LM
+# below pi_SBPC in the quick sim-to-real evaluation, reaching pi_SBPC's final cost in far
+# fewer than half the iterations for every training seed measured (docs/results.md).
 _QUICK = SelfPlayConfig(
     num_samples=16,
-    planner_iterations=30,
+    planner_iterations=40,
     learning_iterations=4,
     states_per_iteration=128,
     batch_size=32,
@@ -160,7 +161,6 @@ PRESETS: dict[str, SelfPlayConfig] = {
     "robust": dataclasses.replace(
         _QUICK,
         num_samples=32,
-        planner_iterations=40,
         learning_iterations=5,
         states_per_iteration=384,
         randomization=WIDE_RANDOMIZATION,
