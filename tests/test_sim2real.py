@@ -624,3 +624,13 @@ def test_the_better_start_keeps_each_runs_lower_cost_plan(backend_name):
     assert 0 < keep.sum() < keep.size  # both choices are exercised
     np.testing.assert_array_equal(chosen[keep], np.asarray(mine)[keep])
     np.testing.assert_array_equal(chosen[~keep], np.asarray(theirs)[~keep])
+
+
+def test_quick_self_play_plans_as_long_as_the_quick_evaluation():
+    # The README's quick numbers rest on dataset plans as long as the search they are scored
+    # against: shorter ones left the hybrid short of pi_SBPC's final cost on other seeds.
+    from learning.config import PRESETS as SELFPLAY_PRESETS
+    from sim2real.evaluate import PRESETS as EVALUATION_PRESETS
+
+    quick = SELFPLAY_PRESETS["quick"]
+    assert quick.planner_iterations == EVALUATION_PRESETS["quick"].iterations
